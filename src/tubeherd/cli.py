@@ -1,0 +1,188 @@
+"""The ``tubeherd`` command line.
+
+Exit status: 0 success, 1 the task failed, 2 bad input (a message naming the
+problem on stderr, no traceback, nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from tubeherd import __version__
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "demo.yaml"
+
+
+class UsageError(Exception):
+    """Bad input found after argument parsing (exit 2)."""
+
+
+def _fail(msg: str) -> int:
+    print(f"tubeherd: error: {msg}", file=sys.stderr)
+    return 2
+
+
+# ---------------------------------------------------------------------- commands
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from tubeherd.config import ScenarioError, load_scenario
+
+    status = 0
+    for path in args.files:
+        try:
+            sc = load_scenario(path, args.set or ())
+        except ScenarioError as e:
+            for p in e.problems:
+                print(f"{e.source}: {p}", file=sys.stderr)
+            status = 2
+            continue
+        if not args.quiet:
+            print(f"{path}: ok ({sc.name}: {len(sc.objects)} object(s), {len(sc.obstacles)} obstacle(s))")
+    return status
+
+
+def _load(path: str, overrides: Sequence[str] = ()):  # noqa: ANN202
+    from tubeherd.config import ScenarioError, load_scenario
+
+    try:
+        return load_scenario(path, overrides)
+    except ScenarioError as e:
+        raise UsageError("\n".join(f"{e.source}: {p}" for p in e.problems)) from None
+
+
+def _out_path(path: str | Path, suffixes: tuple[str, ...]) -> Path:
+    p = Path(path)
+    if p.suffix.lower() not in suffixes:
+        raise UsageError(f"--out {path}: expected a file ending in {' or '.join(suffixes)}")
+    if p.parent and p.parent.exists() and not p.parent.is_dir():
+        raise UsageError(f"--out {path}: {p.parent} is not a folder")
+    return p
+
+
+def cmd_show(args: argparse.Namespace) -> int:
+    from tubeherd.plots import scene_png
+    from tubeherd.sim import World
+
+    sc = _load(args.scenario, args.set or ())
+    out = _out_path(args.out, (".png",))
+    with World(sc) as world:
+        obs = world.reset(args.seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    scene_png(obs, out, robot_radius=sc.robots.radius, title=sc.name)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Validate and draw the default scenario, then run the world under a scripted drive."""
+    from tubeherd.plots import animate, scene_png, snapshot_figure
+    from tubeherd.sim import World
+    from tubeherd.sim.drive import drive_duration, scripted_command
+
+    sc = _load(args.scenario, args.set or ())
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
+    print(f"{args.scenario}: valid ({sc.name})")
+    with World(sc) as world:
+        obs = world.reset(args.seed)
+        frames = [obs]
+        steps = round(drive_duration() / sc.simulation.control_period)
+        t0 = time.perf_counter()
+        worst_len = 0.0
+        for _ in range(steps):
+            obs = world.step(scripted_command(obs.t))
+            frames.append(obs)
+            tr = world.truth()
+            worst_len = max(worst_len, abs(tr.tube_length - sc.tube.length))
+        wall = time.perf_counter() - t0
+        tr = world.truth()
+    out.mkdir(parents=True, exist_ok=True)
+    scene_png(frames[0], out / "scene.png", robot_radius=sc.robots.radius, title=f"{sc.name}: start")
+    snapshot_figure(frames, robot_radius=sc.robots.radius, title=f"{sc.name}: scripted drive",
+                    path=out / "snapshots.png")
+    animate(frames, out / "drive.gif", robot_radius=sc.robots.radius)
+    x, y, _ = tr.object_poses[0]
+    print(
+        f"scripted drive: {obs.t:.1f} s simulated in {wall:.1f} s ({obs.t / wall:.0f}x real time); "
+        f"object moved to ({x:.3f}, {y:.3f}) m; tube length within "
+        f"{1000 * worst_len:.1f} mm of {sc.tube.length} m"
+    )
+    for name in ("scene.png", "snapshots.png", "drive.gif"):
+        print(f"wrote {out / name}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from tubeherd import bench
+
+    result = bench.run(args.target, args)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    return 0
+
+
+# ------------------------------------------------------------------------ parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="tubeherd",
+        description="Two robots and a flexible tube envelop an object and drag it into a "
+        "receptacle, under model predictive control.",
+    )
+    p.add_argument("--version", action="version", version=f"tubeherd {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def overrides(q: argparse.ArgumentParser) -> None:
+        q.add_argument("--set", action="append", metavar="KEY=VALUE",
+                       help="override a scenario key, e.g. controller.horizon=20 (repeatable)")
+
+    q = sub.add_parser("validate", help="check scenario files (exit 0, or 2 with one line a problem)")
+    q.add_argument("files", nargs="+", metavar="FILE")
+    q.add_argument("--quiet", action="store_true")
+    overrides(q)
+    q.set_defaults(func=cmd_validate)
+
+    q = sub.add_parser("show", help="draw a scenario's start as a top view (PNG)")
+    q.add_argument("scenario", metavar="SCENARIO")
+    q.add_argument("--out", default="scene.png")
+    q.add_argument("--seed", type=int, default=0)
+    overrides(q)
+    q.set_defaults(func=cmd_show)
+
+    q = sub.add_parser("demo", help="validate and draw the default scenario and drive it")
+    q.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
+    q.add_argument("--out", default="out/demo")
+    q.add_argument("--seed", type=int, default=0)
+    overrides(q)
+    q.set_defaults(func=cmd_demo)
+
+    q = sub.add_parser("bench", help="benchmarks that print figures")
+    q.add_argument("target", choices=["world"])
+    q.add_argument("--json", action="store_true", help="print one JSON object")
+    q.add_argument("--runs", type=int, default=5)
+    q.add_argument("--seconds", type=float, default=15.0, help="simulated seconds a run")
+    q.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except UsageError as e:
+        return _fail(str(e))
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
