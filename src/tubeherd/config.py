@@ -79,7 +79,7 @@ class Tube(_Model):
     mass: PositiveFloat = 0.006
     damping: NonNegFloat = Field(0.02, description="Rayleigh damping of the rod, s")
     friction: NonNegFloat = 0.2
-    segments: Annotated[int, Field(ge=4, le=60)] = 20
+    segments: Annotated[int, Field(ge=4, le=60)] = Field(12, description="rod elements (2.5 cm at the default length)")
     markers: Annotated[int, Field(ge=1, le=31)] = Field(3, description="feature points m (odd)")
 
     @field_validator("markers")
