@@ -196,7 +196,8 @@ def test_observation_matches_the_scene(base):
     assert np.all((obs.markers - (chi1 + chi2) / 2) @ left > 0)
 
 
-def test_divergence_raises_a_clear_error(base):
+def test_divergence_raises_a_clear_error(base, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT into the working folder
     with _world(base) as world:
         world.data.qvel[:] = 1e12
         with pytest.raises(SimulationDiverged, match="diverged"):
