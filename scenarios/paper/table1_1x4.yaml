@@ -1,12 +1,13 @@
 # Paper Table I: a rectangle of 1 x 4 cubes (side 3 cm) that the system must
-# pass while enveloping. The cubes stand on the straight way from the system's
-# start to the object, across it (12 cm wide, 3 cm deep), narrower
-# than the tube's U: going straight would swallow the obstacle with the tube, so
-# the system must steer around it. The paper: max-margin 3/3, APF 0/3 (its two
-# tube ends pulled apart by the conflicting repulsions).
+# pass while enveloping. The cubes stand beside the straight way from the system's
+# start to the object, across robot 1's path (12 cm wide, 3 cm deep), so
+# that driving straight would run robot 1 and the tube's right half into them: the
+# system must swerve left as a whole. This is where the paper saw APF fail (its
+# two tube ends pulled apart by conflicting repulsions) and max-margin succeed
+# (3/3 each). Seeds perturb the start poses (simulation.start_jitter).
 schema_version: 1
 name: table1_1x4
-description: 1x4 cubes between the system's start and the object.
+description: 1x4 cubes beside robot 1's way to the object.
 robots:
   initial: [[0.85, 0.12, 1.5708], [0.65, 0.12, 1.5708]]
 objects:
@@ -16,5 +17,5 @@ objects:
     mass: 0.1
     friction: 0.3
 obstacles:
-  - {type: cubes, center: [0.75, 0.36], nx: 4, ny: 1, side: 0.03, angle: 0.0}
+  - {type: cubes, center: [0.91, 0.36], nx: 4, ny: 1, side: 0.03, angle: 0.0}
 receptacle: {center: [0.15, 0.65], size: [0.25, 0.25]}

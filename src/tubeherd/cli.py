@@ -119,6 +119,100 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_dir(out: str | None, name: str) -> Path:
+    p = Path(out) if out else Path("out") / "runs" / name
+    if p.exists() and not p.is_dir():
+        raise UsageError(f"--out {p}: exists and is not a folder")
+    return p
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """Run one mission in simulation: exit 0 delivered (or enveloped with --until envelop),
+    1 failed."""
+    from tubeherd.report import make_figures
+    from tubeherd.runner import LOG_NAME, SUMMARY_NAME, run_mission
+
+    overrides = list(args.set or ())
+    if args.avoidance:
+        overrides.append(f"controller.avoidance={args.avoidance}")
+    if args.solver:
+        overrides.append(f"controller.solver={args.solver}")
+    sc = _load(args.scenario, overrides)
+    out = _run_dir(args.out, sc.name)
+    until = "envelop" if args.until == "envelop" else "delivered"
+    with _progress(args.quiet, sc.simulation.time_limit) as progress:
+        result = run_mission(sc, seed=args.seed, out_dir=out, until=until, progress=progress,
+                             scenario_path=str(args.scenario))
+    s = result.summary
+    figures = [] if args.no_figures else make_figures(out / LOG_NAME, out)
+    if not args.quiet:
+        _print_summary(s)
+        for name in [SUMMARY_NAME, LOG_NAME] + [f.name for f in figures]:
+            print(f"wrote {out / name}")
+    return 0 if s["success"] else 1
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Make a run's figures and GIF again from its log alone."""
+    from tubeherd.report import make_figures
+
+    log = Path(args.log)
+    if log.is_dir():
+        log = log / "run.jsonl"
+    if not log.is_file():
+        raise UsageError(f"{args.log}: no run log there")
+    out = Path(args.out) if args.out else log.parent
+    try:
+        written = make_figures(log, out)
+    except (ValueError, KeyError) as e:
+        raise UsageError(f"{log}: not a readable run log ({e})") from None
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
+class _progress:
+    """A rich progress bar of simulated time, labelled with the stage."""
+
+    def __init__(self, quiet: bool, total: float):
+        self.quiet, self.total = quiet, total
+
+    def __enter__(self):  # noqa: ANN204
+        if self.quiet:
+            return None
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self._p = Progress(TextColumn("{task.description:>10}"), BarColumn(),
+                           TextColumn("{task.completed:6.1f} / {task.total:.0f} s simulated"),
+                           TimeElapsedColumn(), transient=True)
+        self._p.start()
+        self._task = self._p.add_task("envelop", total=self.total)
+        return lambda stage, t: self._p.update(self._task, completed=t, description=stage)
+
+    def __exit__(self, *exc: object) -> None:
+        if not self.quiet:
+            self._p.stop()
+
+
+def _print_summary(s: dict) -> None:
+    t, sol, pe = s["times"], s["solver"], s["prediction_error"]
+    print(f"{s['scenario']}: {s['outcome']} ({s['reason']})")
+    print(f"  times: envelop {t['envelop_s']:.1f} s, transport {t['transport_s']:.1f} s, "
+          f"total {t['total_s']:.1f} s simulated in {t['wall_s']:.1f} s")
+    e = s["envelop"]
+    if e["final_distance_m"] is not None:
+        print(f"  enveloping: ||p_v - p_t|| {e['final_distance_m']:.3f} m, theta "
+              f"{e['final_theta_rad']:.3f} rad, min object clearance "
+              f"{e['min_object_clearance_m']:.3f} m")
+    c = s["clearance"]
+    fmt = lambda v: "none near" if v is None or v == float("inf") else f"{v:.3f} m"  # noqa: E731
+    print(f"  clearance: obstacles {fmt(c['min_obstacle_m'])}, walls {fmt(c['min_wall_m'])}")
+    if sol["n_solves"]:
+        print(f"  solver: {sol['n_solves']} solves, median {sol['median_ms']:.1f} ms, "
+              f"p95 {sol['p95_ms']:.1f} ms, max {sol['max_ms']:.1f} ms, "
+              f"{sol['failures']} failures, {sol['fallbacks']} fallbacks")
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from tubeherd import bench
 
@@ -163,6 +257,24 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0)
     overrides(q)
     q.set_defaults(func=cmd_demo)
+
+    q = sub.add_parser("run", help="run one mission in simulation (exit 0 delivered, 1 failed)")
+    q.add_argument("scenario", metavar="SCENARIO")
+    q.add_argument("--out", help="output folder (default out/runs/NAME)")
+    q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--avoidance", choices=["maxmargin", "apf"])
+    q.add_argument("--solver", choices=["fatrop", "ipopt"])
+    q.add_argument("--until", choices=["envelop", "delivered"], default="delivered",
+                   help="stop after the enveloping, or run the whole mission (default)")
+    q.add_argument("--no-figures", action="store_true", help="write the log and summary only")
+    q.add_argument("--quiet", action="store_true", help="no progress bar, no report")
+    overrides(q)
+    q.set_defaults(func=cmd_run)
+
+    q = sub.add_parser("replay", help="make a run's figures and GIF again from its log")
+    q.add_argument("log", metavar="LOG", help="run.jsonl, or the run's folder")
+    q.add_argument("--out", help="output folder (default: the log's folder)")
+    q.set_defaults(func=cmd_replay)
 
     q = sub.add_parser("bench", help="benchmarks that print figures")
     q.add_argument("target", choices=["world"])

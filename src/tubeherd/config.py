@@ -225,6 +225,9 @@ class Controller(_Model):
     solver: Literal["fatrop", "ipopt"] = "fatrop"
     avoidance: Literal["maxmargin", "apf"] = "maxmargin"
     obstacle_range: PositiveFloat = Field(0.3, description="obstacles nearer than this are used, m")
+    wall_margin: NonNegFloat = Field(
+        0.015, description="robots, markers and object kept this far inside the walls, m"
+    )
     max_iter: Annotated[int, Field(ge=1)] = 100
     max_cpu_time: PositiveFloat = 0.5
     envelop: EnvelopSettings = EnvelopSettings()
