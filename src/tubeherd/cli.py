@@ -277,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_replay)
 
     q = sub.add_parser("bench", help="benchmarks that print figures")
-    q.add_argument("target", choices=["world"])
+    q.add_argument("target", choices=["world", "estimation", "solver"])
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--runs", type=int, default=5)
     q.add_argument("--seconds", type=float, default=15.0, help="simulated seconds a run")

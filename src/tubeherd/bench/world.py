@@ -1,8 +1,8 @@
-"""Benchmarks (``tubeherd bench ...``): they print figures; tests never time anything.
+"""``tubeherd bench world``: the real-time factor of the simulated world.
 
-Each benchmark measures a baseline in the same run, because the machine is shared
-and noisy: the world benchmark times bare ``mujoco.mj_step`` on the same model
-beside the full ``World.step`` + ``observe``.
+The baseline, timed in the same run because the machine is shared and noisy, is
+bare ``mujoco.mj_step`` on the same model beside the full ``World.step`` +
+``observe``.
 """
 
 from __future__ import annotations
@@ -19,14 +19,8 @@ from tubeherd.cli import DEFAULT_SCENARIO, UsageError
 from tubeherd.config import ScenarioError, load_scenario
 
 
-def run(target: str, args: argparse.Namespace) -> dict[str, Any]:
-    if args.runs < 1:
-        raise UsageError(f"--runs {args.runs}: must be at least 1")
-    if not args.seconds > 0:
-        raise UsageError(f"--seconds {args.seconds}: must be positive")
-    if target == "world":
-        return bench_world(args.runs, args.seconds, quiet=args.json)
-    raise UsageError(f"unknown benchmark {target!r}")
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    return bench_world(args.runs, args.seconds, quiet=args.json)
 
 
 def bench_world(runs: int = 5, seconds: float = 15.0, quiet: bool = False) -> dict[str, Any]:
