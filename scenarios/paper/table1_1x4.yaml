@@ -1,6 +1,6 @@
 # Paper Table I: a rectangle of 1 x 4 cubes (side 3 cm) that the system must
 # pass while enveloping. The cubes stand beside the straight way from the system's
-# start to the object, across robot 1's path (12 cm wide, 3 cm deep), so
+# start to the object, their left edge 1.5 cm inside robot 1's path (12 cm wide, 3 cm deep), so
 # that driving straight would run robot 1 and the tube's right half into them: the
 # system must swerve left as a whole. This is where the paper saw APF fail (its
 # two tube ends pulled apart by conflicting repulsions) and max-margin succeed
@@ -17,5 +17,5 @@ objects:
     mass: 0.1
     friction: 0.3
 obstacles:
-  - {type: cubes, center: [0.91, 0.36], nx: 4, ny: 1, side: 0.03, angle: 0.0}
+  - {type: cubes, center: [0.935, 0.36], nx: 4, ny: 1, side: 0.03, angle: 0.0}
 receptacle: {center: [0.15, 0.65], size: [0.25, 0.25]}
