@@ -191,11 +191,13 @@ def run_mission(
     object_contact_envelop = False
     tube_err, obj_err = [], []
     prev_pred: tuple[str, np.ndarray] | None = None
-    last_env = None
+    env_errors: tuple[float, float] | None = None  # (||p_v - p_t||, theta) when enveloping last ran
     d_range = [math.inf, -math.inf]
     try:
         while True:
             truth = world.truth()
+            if sup.stage == "envelop":
+                env_errors = envelop.errors(obs)
             enveloped = sup.stage == "envelop" and envelop.done(obs)
             stage_before = sup.stage
             stage = sup.update(obs, enveloped)
@@ -231,7 +233,6 @@ def run_mission(
             u = ctrl.step(obs)
             rec = ctrl.last
             if stage == "envelop":
-                last_env = rec
                 min_clear["object_envelop"] = min(
                     min_clear["object_envelop"], truth.clearance["tube_object"],
                     truth.clearance["robot_object"])
@@ -255,7 +256,7 @@ def run_mission(
     stats = envelop.stats.merge(transport.stats)
     p_t, r_t = object_circle(obs)
     summary = _summary(
-        scenario, scenario_path, seed, outcome, reason, sup, stage_time, obs, p_t, r_t, last_env,
+        scenario, scenario_path, seed, outcome, reason, sup, stage_time, obs, p_t, r_t, env_errors,
         min_clear, object_contact_envelop, stats, tube_err, obj_err, d_range,
         time.perf_counter() - wall0, until,
     )
@@ -295,7 +296,7 @@ def _log_step(log: RunLog | None, obs, stage, u, rec, truth, pe_tube, pe_obj) ->
     log.write(r)
 
 
-def _summary(sc: Scenario, path, seed, outcome, reason, sup, stage_time, obs, p_t, r_t, last_env,  # noqa: ANN001
+def _summary(sc: Scenario, path, seed, outcome, reason, sup, stage_time, obs, p_t, r_t, env_errors,  # noqa: ANN001
              min_clear, contact_env, stats: SolverStats, tube_err, obj_err, d_range, wall, until):
     ms = [1e3 * t for t in stats.solve_times]
     rz = obs.receptacle
@@ -321,8 +322,8 @@ def _summary(sc: Scenario, path, seed, outcome, reason, sup, stage_time, obs, p_
         },
         "transitions": [tr.__dict__ for tr in sup.transitions],
         "envelop": {
-            "final_distance_m": last_env.distance if last_env else None,
-            "final_theta_rad": last_env.theta if last_env else None,
+            "final_distance_m": env_errors[0] if env_errors else None,
+            "final_theta_rad": env_errors[1] if env_errors else None,
             "min_object_clearance_m": min_clear["object_envelop"],
             "object_contact": contact_env,
         },

@@ -236,12 +236,16 @@ class EnvelopingController(_MPCController):
         )
         self.last: StepRecord | None = None
 
-    def done(self, obs: Observation) -> bool:
-        """Enveloping is complete: ||p_v - p_t|| and theta within their thresholds."""
+    def errors(self, obs: Observation) -> tuple[float, float]:
+        """The two targets of Problem 1: ||p_v - p_t|| (3) and theta (5) with r_2 from (10)."""
         p_t, _ = object_circle(obs)
         q = fill_markers(obs.markers, obs.chi, None)
         dist = float(np.linalg.norm(virtual_center(obs.chi, q) - p_t))
-        theta = relative_orientation(p_t, obs.chi, q, use_eq10=True)
+        return dist, relative_orientation(p_t, obs.chi, q, use_eq10=True)
+
+    def done(self, obs: Observation) -> bool:
+        """Enveloping is complete: ||p_v - p_t|| and theta within their thresholds."""
+        dist, theta = self.errors(obs)
         return dist <= self.settings.done_distance and theta <= self.settings.done_theta
 
     def _retry_weights(self) -> dict[str, float]:
