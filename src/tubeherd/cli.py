@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -80,7 +81,18 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Validate and draw the default scenario, then run the world under a scripted drive."""
+    """Run the default mission (``scenarios/demo.yaml``) and say where its outputs are;
+    with ``--scripted``, drive the world open-loop instead (no controller)."""
+    if not args.scripted:
+        return cmd_run(argparse.Namespace(
+            scenario=args.scenario, out=args.out, seed=args.seed, avoidance=None, solver=None,
+            until="delivered", no_figures=False, quiet=False, set=args.set,
+        ))
+    return _scripted_demo(args)
+
+
+def _scripted_demo(args: argparse.Namespace) -> int:
+    """Validate and draw a scenario, then run the world under the scripted drive."""
     from tubeherd.plots import animate, scene_png, snapshot_figure
     from tubeherd.sim import World
     from tubeherd.sim.drive import drive_duration, scripted_command
@@ -99,8 +111,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         for _ in range(steps):
             obs = world.step(scripted_command(obs.t))
             frames.append(obs)
-            tr = world.truth()
-            worst_len = max(worst_len, abs(tr.tube_length - sc.tube.length))
+            worst_len = max(worst_len, abs(world.truth().tube_length - sc.tube.length))
         wall = time.perf_counter() - t0
         tr = world.truth()
     out.mkdir(parents=True, exist_ok=True)
@@ -213,6 +224,37 @@ def _print_summary(s: dict) -> None:
               f"{sol['failures']} failures, {sol['fallbacks']} fallbacks")
 
 
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    """Rerun the paper's experiments; write report.md and results.json."""
+    from tubeherd.config import ScenarioError, load_scenario
+    from tubeherd.reproduce import jobs_for, reproduce
+
+    if args.runs < 1:
+        raise UsageError(f"--runs {args.runs}: must be at least 1")
+    if args.jobs < 1:
+        raise UsageError(f"--jobs {args.jobs}: must be at least 1")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a folder")
+    jobs = jobs_for(out, args.runs)
+    for job in jobs:  # every scenario is checked before anything runs or is written
+        try:
+            load_scenario(job.scenario, job.overrides)
+        except ScenarioError as e:
+            raise UsageError(str(e)) from None
+    print(f"reproduce: {len(jobs)} runs on {args.jobs} process(es) into {out}")
+
+    def progress(done: int, total: int, key: str) -> None:
+        print(f"  [{done:3d}/{total}] {key}", flush=True)
+
+    data = reproduce(out, runs=args.runs, jobs=args.jobs, progress=progress)
+    for size, row in data["table1"].items():
+        print(f"Table I {size}: max-margin {row['maxmargin']}/{row['runs']}, APF {row['apf']}/{row['runs']}")
+    print(f"wrote {out / 'report.md'}")
+    print(f"wrote {out / 'results.json'}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from tubeherd import bench
 
@@ -251,10 +293,12 @@ def build_parser() -> argparse.ArgumentParser:
     overrides(q)
     q.set_defaults(func=cmd_show)
 
-    q = sub.add_parser("demo", help="validate and draw the default scenario and drive it")
+    q = sub.add_parser("demo", help="run the default mission (what make demo runs)")
     q.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
     q.add_argument("--out", default="out/demo")
     q.add_argument("--seed", type=int, default=0)
+    q.add_argument("--scripted", action="store_true",
+                   help="drive the world open-loop (no controller): scene, snapshots, GIF")
     overrides(q)
     q.set_defaults(func=cmd_demo)
 
@@ -275,6 +319,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("log", metavar="LOG", help="run.jsonl, or the run's folder")
     q.add_argument("--out", help="output folder (default: the log's folder)")
     q.set_defaults(func=cmd_replay)
+
+    q = sub.add_parser("reproduce", help="rerun the paper's experiments: report.md, results.json")
+    q.add_argument("--out", default="out/reproduce")
+    q.add_argument("--runs", type=int, default=3, help="seeds per Table I cell (default 3)")
+    q.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)),
+                   help="parallel processes (default: up to 2)")
+    q.set_defaults(func=cmd_reproduce)
 
     q = sub.add_parser("bench", help="benchmarks that print figures")
     q.add_argument("target", choices=["world", "estimation", "solver"])

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -160,12 +160,17 @@ class EstimatorSpec:
 def estimator_specs(scenario: Scenario) -> tuple[EstimatorSpec, dict[str, EstimatorSpec]]:
     """The scenario's estimator (``controller.estimator``, built as the controllers
     build it) and the variants: least squares with windows 5, 10, 20, 40 at the
-    scenario's ridge, Broyden with its default gain at the scenario's ridge, and the
+    scenario's ridge, Broyden with its default gain at the scenario's ridge, least
+    squares with window 10 at the estimator class's default ridge (1e-6 m^2), and the
     prior-only baseline."""
     e = scenario.controller.estimator
     default = EstimatorSpec(e.kind, {"window": e.window, "ridge": e.ridge})
-    variants = {f"lsq_w{w}": EstimatorSpec("lsq", {"window": w, "ridge": e.ridge}) for w in (5, 10, 20, 40)}
+    variants = {
+        f"lsq_w{w}": EstimatorSpec("lsq", {"window": w, "ridge": e.ridge}) for w in (5, 10, 20, 40)
+    }
     variants["broyden"] = EstimatorSpec("broyden", {"ridge": e.ridge})
+    # The estimator class's own ridge (1 mm of motion) beside the scenario's.
+    variants["lsq_w10_ridge1e-6"] = EstimatorSpec("lsq", {"window": 10, "ridge": 1e-6})
     variants["prior_only"] = EstimatorSpec("prior")
     return default, variants
 
@@ -254,8 +259,9 @@ def _stats(x: np.ndarray, bound: float | None = None) -> dict[str, float]:
 
 
 def _signed(e: list[np.ndarray], bound: float) -> dict[str, Any]:
-    """Figures of signed (x, y) object errors: per component median, p5, p95, the
-    fraction within +-bound, and the norm's median, p95, fraction within bound."""
+    """Figures of signed (x, y) object errors p_t^p - p_t: per component the median and
+    p95 of its magnitude, the fraction within +-bound, and the signed median, p5 and
+    p95; for the norm its median, p95 and the fraction within bound."""
     a = np.array(e).reshape(-1, 2)
     out: dict[str, Any] = {}
     for i, c in enumerate("xy"):
@@ -279,26 +285,33 @@ def summarise(err: Errors, tube_bound: float = 0.06, object_bound: float = 0.03)
     }
 
 
+def merge(parts: Sequence[Errors]) -> Errors:
+    """The errors of several replays pooled into one."""
+    out = Errors()
+    for p in parts:
+        for f in fields(Errors):
+            getattr(out, f.name).extend(getattr(p, f.name))
+    return out
+
+
 def evaluate_all(
     recordings: Sequence[Recording], specs: dict[str, EstimatorSpec], N_s: int = 4
 ) -> dict[str, dict[str, Any]]:
-    """:func:`summarise` of every estimator over all recordings, and per schedule."""
+    """:func:`summarise` of every estimator over all recordings, and per schedule
+    (under ``by_schedule``)."""
     result: dict[str, dict[str, Any]] = {}
     for name, spec in specs.items():
-        total = Errors()
-        by_schedule: dict[str, Errors] = {}
-        for rec in recordings:
-            evaluate(rec, spec, N_s, out=total)
-            evaluate(rec, spec, N_s, out=by_schedule.setdefault(rec.schedule, Errors()))
-        result[name] = summarise(total)
-        result[name]["by_schedule"] = {
-            s: {
+        per_rec = [(rec.schedule, evaluate(rec, spec, N_s)) for rec in recordings]
+        result[name] = summarise(merge([e for _, e in per_rec]))
+        by_schedule: dict[str, dict[str, Any]] = {}
+        for schedule in dict.fromkeys(s for s, _ in per_rec):
+            e = merge([e for s, e in per_rec if s == schedule])
+            by_schedule[schedule] = {
                 "marker_one_step_error_m": _stats(np.concatenate(e.marker_one_step)),
                 "tube_sum_ns_step_error_m": _stats(np.array(e.tube_sum_ns), 0.06),
                 "object_one_step_norm_m": _signed(e.object_one_step, 0.03)["norm"],
             }
-            for s, e in by_schedule.items()
-        }
+        result[name]["by_schedule"] = by_schedule
     return result
 
 
@@ -306,6 +319,7 @@ def evaluate_all(
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    """``args.runs`` seeds of every drive; ``args.json`` silences the table."""
     return bench_estimation(args.runs, quiet=args.json)
 
 
@@ -317,11 +331,15 @@ def bench_estimation(runs: int = 5, quiet: bool = False) -> dict[str, Any]:
     except ScenarioError as e:
         raise UsageError(str(e)) from None
     N_s = sc.controller.control_steps
-    recordings = [record(sc, legs, seed, name) for name, legs in SCHEDULES.items() for seed in range(runs)]
+    recordings = [
+        record(sc, legs, seed, name) for name, legs in SCHEDULES.items() for seed in range(runs)
+    ]
     default, variants = estimator_specs(sc)
     figures = evaluate_all(recordings, {"default": default, **variants}, N_s)
     d = figures.pop("default")
-    marker_step = np.concatenate([np.linalg.norm(np.diff(r.q, axis=0), axis=2).ravel() for r in recordings])
+    marker_step = np.concatenate(
+        [np.linalg.norm(np.diff(r.q, axis=0), axis=2).ravel() for r in recordings]
+    )
     moving = marker_step[marker_step > 1e-4]
     result: dict[str, Any] = {
         "scenario": sc.name,
@@ -332,7 +350,9 @@ def bench_estimation(runs: int = 5, quiet: bool = False) -> dict[str, Any]:
         "default_estimator": default.describe(),
         "marker_step_length_m_median": float(np.median(moving)),
         **d,
-        "variants": {name: {"estimator": variants[name].describe(), **f} for name, f in figures.items()},
+        "variants": {
+            name: {"estimator": variants[name].describe(), **f} for name, f in figures.items()
+        },
     }
     if not quiet:
         _print_table(result, d)
@@ -343,15 +363,16 @@ def _print_table(result: dict[str, Any], d: dict[str, Any]) -> None:
     mm = 1e3
     print(
         f"estimation benchmark: {result['scenario']}, drives {', '.join(result['schedules'])} x "
-        f"{result['seeds_per_schedule']} seeds, dt {result['control_period_s']} s, N_s {result['N_s']}; "
+        f"{result['seeds_per_schedule']} seeds, dt {result['control_period_s']} s, "
+        f"N_s {result['N_s']}; "
         f"markers move {result['marker_step_length_m_median'] * mm:.1f} mm a step (median)"
     )
     print(
-        f"{'estimator':<12} {'marker 1-step mm':>17} {'tube sum N_s-step mm':>27} "
+        f"{'estimator':<18} {'marker 1-step mm':>17} {'tube sum N_s-step mm':>27} "
         f"{'object 1-step mm':>24} {'object N_s-step mm':>24}"
     )
     print(
-        f"{'':<12} {'median':>8} {'p95':>8} {'median':>8} {'p95':>8} {'<=6cm':>9} "
+        f"{'':<18} {'median':>8} {'p95':>8} {'median':>8} {'p95':>8} {'<=6cm':>9} "
         f"{'median':>7} {'p95':>7} {'<=3cm':>8} {'median':>7} {'p95':>7} {'<=3cm':>8}"
     )
     rows = [("default", d), *result["variants"].items()]
@@ -359,7 +380,7 @@ def _print_table(result: dict[str, Any], d: dict[str, Any]) -> None:
         m1, ts = f["marker_one_step_error_m"], f["tube_sum_ns_step_error_m"]
         o1, on = f["object_one_step_error_m"]["norm"], f["object_ns_step_error_m"]["norm"]
         print(
-            f"{name:<12} {m1['median'] * mm:8.2f} {m1['p95'] * mm:8.2f} "
+            f"{name:<18} {m1['median'] * mm:8.2f} {m1['p95'] * mm:8.2f} "
             f"{ts['median'] * mm:8.1f} {ts['p95'] * mm:8.1f} {100 * ts['fraction_within']:8.1f}% "
             f"{o1['median'] * mm:7.2f} {o1['p95'] * mm:7.2f} {100 * o1['fraction_within']:7.1f}% "
             f"{on['median'] * mm:7.2f} {on['p95'] * mm:7.2f} {100 * on['fraction_within']:7.1f}%"
@@ -378,7 +399,8 @@ def _print_table(result: dict[str, Any], d: dict[str, Any]) -> None:
     print("per drive, marker 1-step median / tube-sum N_s-step median (mm):")
     for name, f in rows:
         parts = [
-            f"{s} {b['marker_one_step_error_m']['median'] * mm:.2f}/{b['tube_sum_ns_step_error_m']['median'] * mm:.1f}"
+            f"{s} {b['marker_one_step_error_m']['median'] * mm:.2f}"
+            f"/{b['tube_sum_ns_step_error_m']['median'] * mm:.1f}"
             for s, b in f["by_schedule"].items()
         ]
-        print(f"  {name:<12} " + "   ".join(parts))
+        print(f"  {name:<18} " + "   ".join(parts))

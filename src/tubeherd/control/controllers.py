@@ -12,7 +12,8 @@ A failed solve never stops a run. The fallback chain, each case counted in
 
 1. a solve that stopped early (iteration or time limit) with a feasible iterate
    (constraint violation <= 1e-6) is used as it is ("suboptimal");
-2. else apply what is left of the previous plan ("plan");
+2. else apply the previous plan for at most N_s more periods ("plan"; further into
+   an old plan the open-loop prediction is not to be trusted);
 3. else re-solve without the lower-weight task terms (the paper's remark on
    infeasibility: F_d and F_theta are dropped, the safety terms F_t and F_o and
    the input term stay) ("retry");
@@ -181,7 +182,7 @@ class _MPCController:
         if _usable(res):
             self.stats.suboptimal += 1
             return res, "suboptimal"
-        if self._plan is not None and self._plan_index < len(self._plan.inputs):
+        if self._plan is not None and self._plan_index < min(2 * self.N_s, len(self._plan.inputs)):
             self.stats.plan_fallbacks += 1
             return None, "plan"
         retry = solve(self._retry_weights())
