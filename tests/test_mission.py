@@ -131,7 +131,8 @@ def test_the_log_holds_every_step_and_the_stage_transitions(fig8b_mission):
     solved = [r for r in steps if r.get("solver", {}).get("solved")]
     assert len(solved) == s["solver"]["n_solves"] - s["solver"]["retries_ok"]
     for r in solved:
-        assert {"status", "iterations", "solve_time_s", "costs"} <= set(r["solver"])
+        if r["solver"]["fallback"] not in ("plan", "stop"):  # a result was accepted
+            assert {"status", "iterations", "solve_time_s", "costs"} <= set(r["solver"])
 
 
 def test_replay_reproduces_the_figures_from_the_log(fig8b_mission, tmp_path):

@@ -170,36 +170,6 @@ def test_enclosing_circle_drawn() -> None:
     assert gid_artists(ax, "mec") == []
 
 
-def test_local_mec_is_exact() -> None:
-    c, r = plots._local_mec(np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 1.0]]))
-    np.testing.assert_allclose(c, [1.0, 0.5])
-    assert r == pytest.approx(np.hypot(1.0, 0.5))
-    h = np.sqrt(3.0) / 2
-    c, r = plots._local_mec(np.array([[0.0, 0.0], [1.0, 0.0], [0.5, h], [0.5, 0.2]]))
-    np.testing.assert_allclose(c, [0.5, h / 3])
-    assert r == pytest.approx(1 / np.sqrt(3))
-    # Against brute force over all pairs and triples of a random set.
-    pts = np.random.default_rng(3).normal(size=(12, 2))
-    best = np.inf
-    for k in (2, 3):
-        for idx in itertools.combinations(range(len(pts)), k):
-            cc, rr = (plots._circle_two if k == 2 else plots._circle_three)(*pts[list(idx)])
-            if np.all(np.hypot(*(pts - cc).T) <= rr + 1e-9):
-                best = min(best, rr)
-    c, r = plots._local_mec(pts)
-    assert r == pytest.approx(best, rel=1e-9)
-    assert np.all(np.hypot(*(pts - c).T) <= r + 1e-9)
-
-
-def test_convex_hull() -> None:
-    pts = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5], [0.5, 0], [np.nan, 3]])
-    hull = plots.convex_hull(pts)
-    assert len(hull) == 4
-    x, y = hull.T
-    area = 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
-    assert area == pytest.approx(1.0)  # positive: counter-clockwise
-
-
 def run(n: int) -> list[Observation]:
     return [make_obs(t=0.15 * k, shift=-0.3 * k / max(n - 1, 1)) for k in range(n)]
 
@@ -336,10 +306,3 @@ def test_gid_lines_are_line2d() -> None:
         assert isinstance(a, Line2D)
 
 
-def test_enclosing_circle_without_geometry_module(monkeypatch) -> None:
-    import sys
-
-    monkeypatch.setitem(sys.modules, "tubeherd.geometry", None)  # import now fails
-    c, r = plots.enclosing_circle(L_SHAPE)
-    np.testing.assert_allclose(c, [0.625, 0.425], atol=1e-12)
-    assert r == pytest.approx(0.15 / np.sqrt(2))

@@ -213,7 +213,7 @@ class TransportSettings(_Model):
 class EstimatorSettings(_Model):
     kind: Literal["lsq", "broyden"] = "lsq"
     window: Annotated[int, Field(ge=2)] = 10
-    ridge: NonNegFloat = 1e-4
+    ridge: NonNegFloat = Field(1e-6, description="weight of the prior in the fit, m^2 (1 mm of motion)")
 
 
 class Controller(_Model):

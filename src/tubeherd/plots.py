@@ -45,12 +45,12 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon, Rectangle
 from PIL import Image
 
+from tubeherd.geometry import convex_hull, minimum_enclosing_circle
 from tubeherd.types import Observation, Rect
 
 __all__ = [
     "Palette",
     "animate",
-    "convex_hull",
     "draw_observation",
     "enclosing_circle",
     "scene_png",
@@ -135,133 +135,9 @@ def _finite_rows(points: np.ndarray) -> np.ndarray:
     return p[np.all(np.isfinite(p), axis=1)]
 
 
-def convex_hull(points: np.ndarray) -> np.ndarray:
-    """Convex hull of a 2-D point set (Andrew's monotone chain).
-
-    Parameters
-    ----------
-    points : np.ndarray
-        (K, 2) points; non-finite rows are ignored.
-
-    Returns
-    -------
-    np.ndarray
-        (h, 2) hull vertices counter-clockwise, no repeated first vertex. Fewer
-        than three points (or collinear points) give the distinct extreme points.
-    """
-    p = np.unique(_finite_rows(points), axis=0)  # sorted by x, then y
-    if len(p) < 3:
-        return p
-
-    def half(pts: np.ndarray) -> list[np.ndarray]:
-        chain: list[np.ndarray] = []
-        for q in pts:
-            while len(chain) >= 2:
-                a, b = chain[-2], chain[-1]
-                cross = (b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0])
-                if cross > 0:
-                    break
-                chain.pop()
-            chain.append(q)
-        return chain
-
-    lower = half(p)
-    upper = half(p[::-1])
-    return np.array(lower[:-1] + upper[:-1])
-
-
-def _circle_two(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float]:
-    c = (a + b) / 2.0
-    return c, float(np.hypot(*(a - c)))
-
-
-def _circle_three(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, float]:
-    """Circumcircle of a triangle; for (nearly) collinear points the circle on
-    the farthest pair."""
-    bx, by = b - a
-    cx, cy = c - a
-    d = 2.0 * (bx * cy - by * cx)
-    scale = max(bx * bx + by * by, cx * cx + cy * cy, 1e-300)
-    if abs(d) <= 1e-12 * scale:
-        pairs = [(a, b), (a, c), (b, c)]
-        return max((_circle_two(p, q) for p, q in pairs), key=lambda cr: cr[1])
-    b2, c2 = bx * bx + by * by, cx * cx + cy * cy
-    ux = (cy * b2 - by * c2) / d
-    uy = (bx * c2 - cx * b2) / d
-    return a + np.array([ux, uy]), float(np.hypot(ux, uy))
-
-
-def _local_mec(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Exact minimum enclosing circle (Welzl's incremental algorithm, on the hull).
-
-    Parameters
-    ----------
-    points : np.ndarray
-        (K, 2) points, K >= 1 finite rows.
-
-    Returns
-    -------
-    tuple[np.ndarray, float]
-        Centre (2,) and radius.
-    """
-    p = convex_hull(points)
-    if len(p) == 0:
-        raise ValueError("minimum enclosing circle of an empty point set")
-    # A fixed shuffle keeps the expected linear time and makes it deterministic.
-    p = p[np.random.default_rng(0).permutation(len(p))]
-    scale = float(np.max(np.abs(p))) + 1.0
-    tol = 1e-10 * scale
-
-    def outside(q: np.ndarray, c: np.ndarray, r: float) -> bool:
-        return float(np.hypot(*(q - c))) > r + tol
-
-    c, r = p[0].copy(), 0.0
-    for i in range(1, len(p)):
-        if not outside(p[i], c, r):
-            continue
-        c, r = p[i].copy(), 0.0
-        for j in range(i):
-            if not outside(p[j], c, r):
-                continue
-            c, r = _circle_two(p[i], p[j])
-            for k in range(j):
-                if outside(p[k], c, r):
-                    c, r = _circle_three(p[i], p[j], p[k])
-    return np.asarray(c, dtype=float), float(r)
-
-
 def enclosing_circle(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Minimum enclosing circle ``(p_t, r_t)`` of an object outline (Section II-B).
-
-    Uses ``tubeherd.geometry.minimum_enclosing_circle`` when that module is
-    importable and returns a recognisable result (a ``(centre, radius)`` pair or
-    an object with ``center``/``radius`` attributes), else a local exact routine.
-
-    Parameters
-    ----------
-    points : np.ndarray
-        (K, 2) boundary points; non-finite rows are ignored.
-
-    Returns
-    -------
-    tuple[np.ndarray, float]
-        Centre ``p_t`` (2,) and radius ``r_t``.
-    """
-    pts = _finite_rows(points)
-    try:
-        from tubeherd.geometry import minimum_enclosing_circle  # noqa: PLC0415
-    except ImportError:
-        return _local_mec(pts)
-    result = minimum_enclosing_circle(pts)
-    center = getattr(result, "center", None)
-    radius = getattr(result, "radius", None)
-    if center is None and isinstance(result, tuple) and len(result) == 2:
-        center, radius = result
-    try:
-        c = np.asarray(center, dtype=float).reshape(2)
-        return c, float(radius)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        return _local_mec(pts)
+    """Minimum enclosing circle ``(p_t, r_t)`` of an object outline (Section II-B)."""
+    return minimum_enclosing_circle(_finite_rows(points))
 
 
 # --------------------------------------------------------------------------- #
@@ -324,7 +200,7 @@ def draw_static(ax: Axes, obs: Observation, *, style: str = "final", label: bool
         zorder=_Z_RECEPTACLE, gid="receptacle", label="receptacle",
     ))
     for pts in obs.obstacles:
-        hull = convex_hull(pts)
+        hull = convex_hull(_finite_rows(pts))
         if len(hull) == 0:
             continue
         ax.add_patch(Polygon(

@@ -109,6 +109,9 @@ class _MultipleShootingProblem:
         dt: float,
         tol: float | None,
         solver_options: dict[str, Any] | None,
+        jit: bool | None = None,
+        rti: bool = False,
+        rti_iterations: int = 1,
     ) -> None:
         self.controller = controller
         self.robots = robots
@@ -122,6 +125,11 @@ class _MultipleShootingProblem:
             raise ValueError(f"dt must be positive, got {dt}")
         self._tol = tol
         self._solver_options = dict(solver_options or {})
+        self._rti = bool(rti)
+        self._rti_iterations = int(rti_iterations)
+        if self._rti_iterations < 1:
+            raise ValueError(f"rti_iterations must be at least 1, got {rti_iterations}")
+        self._jit = _want_jit(jit) if jit is not False else False
         self._pblocks: list[tuple[str, int]] = []
         self._psyms: list[ca.SX] = []
 
@@ -229,7 +237,11 @@ class _MultipleShootingProblem:
 
         names = list(weights)
         raw = {name: 0.0 for name in names}
+        stage_g: list[list[ca.SX]] = []  # per stage, for the structured (per-stage) form
+        stage_f: list[ca.SX] = []
         for k in range(N + 1):
+            n_before = len(g)
+            f_k = 0.0
             if k < N:
                 add(X[k + 1] - dynamics(X[k], U[k]), 0.0, 0.0, eq=True)
                 if k == 0:
@@ -237,10 +249,15 @@ class _MultipleShootingProblem:
             for expr, lo, hi in path(X[k], U[k] if k < N else None, k):
                 add(expr, lo, hi)
             if k < N:
-                raw["F_u"] = raw["F_u"] + input_term(U[k])
+                val = input_term(U[k])
+                raw["F_u"] = raw["F_u"] + val
+                f_k = f_k + weights["F_u"] * val
             if k >= 1:
                 for name, val in state_terms(X[k]).items():
                     raw[name] = raw[name] + val
+                    f_k = f_k + weights[name] * val
+            stage_g.append(g[n_before:])
+            stage_f.append(f_k)
 
         weighted = {name: weights[name] * raw[name] for name in names}
         f = sum(weighted.values())
@@ -258,11 +275,84 @@ class _MultipleShootingProblem:
             [ca.vertcat(*[raw[n] for n in names]), ca.vertcat(*[weighted[n] for n in names])],
         )
         self._g = ca.Function("g", [wvar, P], [ca.vertcat(*g)])
-        nlp = {"x": wvar, "f": f, "g": ca.vertcat(*g), "p": P}
-        self._solver = ca.nlpsol("mpc", self.solver_name, nlp, self._options(equality))
+        self._equality = equality
+        if self._jit:
+            nlp = self._structured_nlp(X, U, P, stage_g, stage_f)
+        else:
+            nlp = {"x": wvar, "f": f, "g": ca.vertcat(*g), "p": P}
+        self._nlp = nlp
+        self._solver, self.jit_library = self._make_solver(nlp)
+        self._lam_g: np.ndarray | None = None
+        self._lam_x: np.ndarray | None = None
+
+    def _structured_nlp(self, X, U, P, stage_g, stage_f) -> dict[str, ca.MX]:  # noqa: ANN001
+        """The same NLP written with one SX function per kind of stage, mapped over the horizon.
+
+        Stage 0 (with x_0 = x_init), the stages 1..N-1 (identical up to their
+        arguments) and stage N each become a small SX function of
+        (x_k, u_k, x_{k+1}, p); the NLP is an MX graph that maps the middle one
+        over the horizon. Variables, constraints and their order are those of
+        the expanded form, so fatrop sees the same structure; the generated C
+        code is about N times smaller than the expanded form's, which is what
+        makes the compile take seconds instead of minutes.
+
+        Assumes the path constraints of the stages 1..N-1 depend on k only
+        through their arguments (true of (7e), (22d) and (22f)).
+        """
+        N, nx, nu = self.N, self.nx, self.n_u
+        vg = ca.vertcat
+        F0 = ca.Function("stage0", [X[0], U[0], X[1], P], [vg(*stage_g[0]), stage_f[0]])
+        Fk = ca.Function("stage", [X[1], U[1], X[2], P], [vg(*stage_g[1]), stage_f[1]])
+        FN = ca.Function("stageN", [X[N], P], [vg(*stage_g[N]) if stage_g[N] else ca.SX(0, 1),
+                                               stage_f[N]])
+        w = ca.MX.sym("w", self._n_w)
+        p = ca.MX.sym("p", P.numel())
+        W = ca.reshape(w[: N * (nx + nu)], nx + nu, N)
+        Xs, Us = W[:nx, :], W[nx:, :]
+        xN = w[N * (nx + nu) :]
+        Xn = ca.horzcat(Xs[:, 1:], xN)
+        g0, f0 = F0(Xs[:, 0], Us[:, 0], Xn[:, 0], p)
+        G, Fm = Fk.map(N - 1)(Xs[:, 1:], Us[:, 1:], Xn[:, 1:], p)
+        gN, fN = FN(xN, p)
+        return {"x": w, "p": p, "f": f0 + ca.sum2(Fm) + fN, "g": vg(g0, ca.vec(G), gN)}
+
+    def _make_solver(self, nlp: dict) -> tuple[ca.Function, str | None]:
+        """The solver on the interpreted NLP, or on its compiled functions when ``jit``."""
+        plugin, opts = self._plugin_options(self._equality)
+        solver = ca.nlpsol("mpc", plugin, nlp, opts)
+        if not self._jit:
+            return solver, None
+        from tubeherd.control.jit import compiled_nlp
+
+        kind = type(self).__name__.replace("Problem", "").lower()
+        lib = compiled_nlp(solver, f"{kind}_{plugin}_N{self.N}")
+        if lib is None:
+            return solver, None
+        return ca.nlpsol("mpc", plugin, str(lib), opts), str(lib)
 
     def _param_index(self, name: str) -> int:
         return [n for n, _ in self._pblocks].index(name)
+
+    def _plugin_options(self, equality: list[bool]) -> tuple[str, dict[str, Any]]:
+        """The nlpsol plugin and its options: the chosen solver, or sqpmethod for RTI."""
+        if not self._rti:
+            return self.solver_name, self._options(equality)
+        opts: dict[str, Any] = {
+            "max_iter": self._rti_iterations,
+            "qpsol": "hpipm",  # structured (Riccati) QP solver of the CasADi wheel
+            "qpsol_options": {"error_on_fail": False},
+            "convexify_strategy": "eigen-clip",
+            "convexify_margin": 1e-6,
+            "print_header": False,
+            "print_iteration": False,
+            "print_status": False,
+            "print_time": False,
+            "error_on_fail": False,
+            "tol_pr": 1e-6,
+            "tol_du": 1e-6,
+        }
+        opts.update(self._solver_options)
+        return "sqpmethod", opts
 
     def _options(self, equality: list[bool]) -> dict[str, Any]:
         c = self.controller
@@ -355,7 +445,15 @@ class _MultipleShootingProblem:
                 "objective": float("nan"),
             }
         try:
-            sol = self._solver(x0=w0, p=pvec, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
+            kw: dict[str, Any] = {}
+            if self._rti and self._lam_g is not None:
+                # RTI: the SQP step needs the multipliers of the previous iterate.
+                kw = {"lam_g0": self._lam_g, "lam_x0": self._lam_x}
+            sol = self._solver(x0=w0, p=pvec, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg,
+                               **kw)
+            if self._rti:
+                self._lam_g = np.asarray(sol["lam_g"], dtype=float).reshape(-1)
+                self._lam_x = np.asarray(sol["lam_x"], dtype=float).reshape(-1)
             elapsed = time.perf_counter() - t0
             stats = self._solver.stats()
             w = np.asarray(sol["x"], dtype=float).reshape(-1)
@@ -363,6 +461,12 @@ class _MultipleShootingProblem:
             if not isinstance(status, str):
                 status = f"{stats.get('unified_return_status', '')} ({status})"
             success = bool(stats.get("success", False)) and bool(np.all(np.isfinite(w)))
+            if self._rti:
+                # One SQP step by design: it succeeded when its QP was solved.
+                success = status in ("Maximum_Iterations_Exceeded", "Solve_Succeeded") and bool(
+                    np.all(np.isfinite(w))
+                )
+                stats["iter_count"] = max(int(stats.get("iter_count", 0)), 1) if success else 0
             return {
                 "w": w,
                 "success": success,
@@ -457,6 +561,25 @@ class _MultipleShootingProblem:
         self._apf_gain = float(2.0 * self._apf_range**2 if apf_gain is None else apf_gain)
 
 
+def _want_jit(jit: bool | None) -> bool:
+    """``jit=None`` means compile when a C compiler exists (else warn, see :mod:`.jit`)."""
+    if jit is None:
+        from tubeherd.control.jit import find_compiler
+
+        return find_compiler() is not None or _warn_no_compiler()
+    return bool(jit)
+
+
+def _warn_no_compiler() -> bool:
+    import warnings
+
+    from tubeherd.control.jit import JITUnavailableWarning
+
+    warnings.warn("no C compiler found (set $CC or install gcc): the MPC uses interpreted "
+                  "CasADi functions, about 5-10x slower", JITUnavailableWarning, stacklevel=4)
+    return False
+
+
 def _robots_state(robots: np.ndarray) -> np.ndarray:
     r = np.asarray(robots, dtype=float)
     if r.shape != (2, 3):
@@ -529,8 +652,12 @@ class EnvelopingProblem(_MultipleShootingProblem):
         solver_options: dict[str, Any] | None = None,
         apf_gain: float | None = None,
         apf_range: float | None = None,
+        jit: bool = False,
+        rti: bool = False,
+        rti_iterations: int = 1,
     ) -> None:
-        super().__init__(controller, robots, arena, solver, dt, tol, solver_options)
+        super().__init__(controller, robots, arena, solver, dt, tol, solver_options, jit, rti,
+                         rti_iterations)
         if m < 1 or m % 2 == 0:
             raise ValueError(f"m must be a positive odd number, got {m}")
         if n_obstacles < 0:
@@ -729,8 +856,12 @@ class TransportProblem(_MultipleShootingProblem):
         solver_options: dict[str, Any] | None = None,
         apf_gain: float | None = None,
         apf_range: float | None = None,
+        jit: bool = False,
+        rti: bool = False,
+        rti_iterations: int = 1,
     ) -> None:
-        super().__init__(controller, robots, arena, solver, dt, tol, solver_options)
+        super().__init__(controller, robots, arena, solver, dt, tol, solver_options, jit, rti,
+                         rti_iterations)
         if n_obstacles < 0:
             raise ValueError(f"n_obstacles must be non-negative, got {n_obstacles}")
         self.n_obstacles = n_obstacles

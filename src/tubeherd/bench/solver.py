@@ -1,0 +1,293 @@
+"""``tubeherd bench solver``: MPC solve times on problems recorded from real missions.
+
+Replays the problems of ``tests/data/mpc_problems.npz`` (see
+:mod:`tubeherd.bench.problems`; enveloping and transport, with obstacles, moving
+and near steady state) on one core and compares, in the same run:
+
+- ``opti-ipopt``: the baseline most users would write, CasADi ``Opti`` (MX) with
+  IPOPT, the same costs (:mod:`tubeherd.control.costs`) and constraints;
+- ``tubeherd-ipopt``: tubeherd's SX multiple-shooting form with IPOPT;
+- ``tubeherd-fatrop``: the same with fatrop (the controllers' default);
+- ``tubeherd-fatrop-jit``: the same with compiled functions (cached, see
+  :mod:`tubeherd.control.jit`);
+- ``tubeherd-rti``: one SQP iteration per call (sqpmethod + hpipm), the
+  multipliers carried from call to call.
+
+Each problem is solved with the warm start the controller passed when it was
+recorded. Then a scaling table: fatrop solve time for m in {3, 5, 9, 15} and N
+in {15, 30, 60} on synthetic enveloping states.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from tubeherd.bench.problems import RecordedProblem, build_problem, load
+from tubeherd.control import costs
+from tubeherd.control.ocp import EnvelopingProblem
+
+BASELINE = "opti-ipopt"
+DEFAULT = "tubeherd-fatrop"
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    return bench_solver(quiet=args.json, scaling=True)
+
+
+# ------------------------------------------------------------------ Opti baseline
+
+
+class OptiProblem:
+    """The enveloping (7) or transport (22) MPC as most users would write it: CasADi
+    Opti (MX), single objects per stage, IPOPT. Same costs, constraints and tolerance
+    as tubeherd's problem ``ref`` (its settings, arena, horizon, dt)."""
+
+    def __init__(self, ref, kind: str, tol: float = 1e-6) -> None:  # noqa: ANN001
+        self.ref, self.kind, self.tol = ref, kind, tol
+
+    def solve(self, p: RecordedProblem) -> dict[str, Any]:
+        ref, a = self.ref, p.args
+        N, dt, ctrl = ref.N, ref.dt, ref.controller
+        rob = ref.robots
+        ar = ref.arena
+        opti = ca.Opti()
+        nx = ref.nx
+        X = opti.variable(nx, N + 1)
+        U = opti.variable(4, N)
+        x_init = (np.concatenate([a["robots"].reshape(6), a["q"].reshape(-1)])
+                  if self.kind == "envelop" else np.concatenate([a["robots"].reshape(6), a["p_t"]]))
+        opti.subject_to(X[:, 0] == x_init)
+        if self.kind == "envelop":
+            s = ctrl.envelop
+            m = ref.m
+            J = a["J"]
+            M = (m - 1) // 2
+            w = ref._weights(a.get("weights"))
+        else:
+            s = ctrl.transport
+            J = a["J_t"]
+            w = ref._weights(a.get("weights"))
+        obj = 0
+        lo, hi = ctrl.robot_distance
+        u_lim = np.array([rob.v_max, rob.w_max] * 2)
+        for k in range(N):
+            xk, uk = X[:, k], U[:, k]
+            nxt = []
+            for i in range(2):
+                th = xk[3 * i + 2] + uk[2 * i + 1] * dt / 2
+                nxt += [xk[3 * i] + uk[2 * i] * dt * ca.cos(th),
+                        xk[3 * i + 1] + uk[2 * i] * dt * ca.sin(th), xk[3 * i + 2] + uk[2 * i + 1] * dt]
+            rob_next = ca.vertcat(*nxt)
+            psi = ca.vertcat(xk[0], xk[1], xk[3], xk[4])
+            psi_n = ca.vertcat(rob_next[0], rob_next[1], rob_next[3], rob_next[4])
+            rest = xk[6:] + ca.mtimes(J, psi_n - psi)
+            opti.subject_to(X[:, k + 1] == ca.vertcat(rob_next, rest))
+            opti.subject_to(opti.bounded(-u_lim, uk, u_lim))
+            obj += w["alpha_u"] * costs.F_u(uk, s.Q_u)
+            if self.kind == "transport":
+                dp = ca.mtimes(J, psi_n - psi)
+                opti.subject_to((xk[0] - xk[3]) * dp[1] - (xk[1] - xk[4]) * dp[0] >= 0)  # (22f)
+        for k in range(1, N + 1):
+            xk = X[:, k]
+            chi1, chi2 = xk[0:2], xk[3:5]
+            r_e = rob.radius
+            opti.subject_to(opti.bounded(ar.xmin + r_e, ca.vertcat(xk[0], xk[3]), ar.xmax - r_e))
+            opti.subject_to(opti.bounded(ar.ymin + r_e, ca.vertcat(xk[1], xk[4]), ar.ymax - r_e))
+            dchi = chi1 - chi2
+            opti.subject_to(opti.bounded(lo**2, ca.dot(dchi, dchi), hi**2))
+            planes = [(ca.DM(wv), b, 1.0) for wv, b in a["obstacles"]]
+            if self.kind == "envelop":
+                q = xk[6:]
+                for j in range(m):
+                    opti.subject_to(opti.bounded(ar.xmin, q[2 * j], ar.xmax))
+                    opti.subject_to(opti.bounded(ar.ymin, q[2 * j + 1], ar.ymax))
+                pts = [chi1] + [q[2 * j : 2 * j + 2] for j in range(m)] + [chi2]
+                obj += w["alpha_d"] * costs.F_d(costs.p_v(chi1, chi2, q), a["p_t"], s.K_d)
+                if a.get("steer_active"):
+                    obj += a["alpha_theta"] * costs.F_theta(chi1, chi2, q[2 * M : 2 * M + 2], a["p_t"])
+                obj += w["alpha_t"] * costs.F_t(chi1, chi2, q, a["p_t"], a["r_t"], r_e, s.k_t)
+                if planes:
+                    obj += w["alpha_o"] * costs.F_o(pts, planes, s.safe_margin)
+            else:
+                pt = xk[6:8]
+                r_t = a["r_t"]
+                opti.subject_to(opti.bounded(ar.xmin + r_t, pt[0], ar.xmax - r_t))
+                opti.subject_to(opti.bounded(ar.ymin + r_t, pt[1], ar.ymax - r_t))
+                obj += w["alpha_d"] * costs.F_d(pt, a["T_z"], s.K_d)
+                if planes:
+                    obj += w["alpha_o"] * costs.F_o([chi1, pt, chi2], planes, s.safe_margin)
+        opti.minimize(obj)
+        if "warm_states" in a:
+            guess = ref._guess(x_init, _Warm(a["warm_states"], a["warm_inputs"]), a.get("shift"))
+            st, inp = ref._split(guess)
+            opti.set_initial(X, st.T)
+            opti.set_initial(U, inp.T)
+        else:
+            opti.set_initial(X, np.tile(x_init, (N + 1, 1)).T)
+        opti.solver("ipopt", {"print_time": False, "error_on_fail": False},
+                    {"print_level": 0, "sb": "yes", "tol": self.tol, "max_iter": ctrl.max_iter})
+        t0 = time.perf_counter()
+        try:
+            sol = opti.solve()
+            stats = sol.stats()
+            f = float(sol.value(obj))
+        except RuntimeError:
+            stats = opti.stats()
+            f = float("nan")
+        elapsed = time.perf_counter() - t0
+        return {"success": bool(stats.get("success", False)), "iterations": int(stats.get("iter_count", 0)),
+                "solve_time": elapsed, "objective": f}
+
+
+class _Warm:
+    def __init__(self, states: np.ndarray, inputs: np.ndarray) -> None:
+        self.states, self.inputs = states, inputs
+
+
+# ----------------------------------------------------------------------- methods
+
+
+def _tubeherd(**kwargs: Any) -> Callable[[RecordedProblem, dict], dict]:
+    def solve(p: RecordedProblem, cache: dict) -> dict:
+        key = (p.kind, json.dumps(p.setup, sort_keys=True))
+        if key not in cache:
+            cache[key] = build_problem(p, **kwargs)
+        r = cache[key].solve(**p.solve_kwargs())
+        return {"success": r.success, "iterations": r.iterations, "solve_time": r.solve_time,
+                "objective": r.objective}
+
+    return solve
+
+
+def _opti(p: RecordedProblem, cache: dict) -> dict:
+    key = (p.kind, json.dumps(p.setup, sort_keys=True))
+    if key not in cache:
+        cache[key] = OptiProblem(build_problem(p, solver="ipopt"), p.kind)
+    return cache[key].solve(p)
+
+
+METHODS: dict[str, Callable[[RecordedProblem, dict], dict]] = {
+    BASELINE: _opti,
+    "tubeherd-ipopt": _tubeherd(solver="ipopt"),
+    "tubeherd-fatrop": _tubeherd(solver="fatrop"),
+    "tubeherd-fatrop-jit": _tubeherd(solver="fatrop", jit=True),
+    "tubeherd-rti": _tubeherd(rti=True),
+}
+
+
+def _stats(rows: Sequence[dict]) -> dict[str, Any]:
+    ms = np.array([1e3 * r["solve_time"] for r in rows])
+    ok = np.array([r["success"] for r in rows])
+    conv = ms[ok] if ok.any() else ms
+    return {
+        "n": len(rows),
+        "median_ms": float(np.median(ms)),
+        "p95_ms": float(np.percentile(ms, 95)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(ms.max()),
+        "converged_median_ms": float(np.median(conv)),
+        "converged_p99_ms": float(np.percentile(conv, 99)),
+        "iterations_median": float(statistics.median(r["iterations"] for r in rows)),
+        "failures": int((~ok).sum()),
+    }
+
+
+def _pin_one_core() -> None:
+    if hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        except OSError:
+            pass
+
+
+def bench_solver(problems: Sequence[RecordedProblem] | None = None, methods: Sequence[str] | None = None,
+                 quiet: bool = False, scaling: bool = True) -> dict[str, Any]:
+    """Solve every recorded problem with every method; the statistics per method and kind."""
+    _pin_one_core()
+    problems = list(load() if problems is None else problems)
+    names = list(METHODS if methods is None else methods)
+    out_methods = []
+    for name in names:
+        cache: dict = {}
+        solve = METHODS[name]
+        rows: dict[str, list[dict]] = {"envelop": [], "transport": []}
+        for p in problems[:2]:  # build (and compile) outside the timing
+            solve(p, cache)
+        for p in problems:
+            rows[p.kind].append(solve(p, cache))
+        entry = {"name": name, **_stats(rows["envelop"] + rows["transport"]),
+                 "by_kind": {k: _stats(v) for k, v in rows.items() if v}}
+        out_methods.append(entry)
+        if not quiet:
+            _print_row(entry)
+    result: dict[str, Any] = {"methods": out_methods, "default": DEFAULT, "baseline": BASELINE,
+                              "problems": len(problems)}
+    base = next((m for m in out_methods if m["name"] == BASELINE), None)
+    dflt = next((m for m in out_methods if m["name"] == DEFAULT), None)
+    if base and dflt:
+        result["speedup_default_vs_baseline"] = base["median_ms"] / dflt["median_ms"]
+    if scaling:
+        result["scaling"] = scaling_table(quiet=quiet)
+    return result
+
+
+def _print_row(e: dict) -> None:
+    print(f"{e['name']:22s} all       median {e['median_ms']:8.2f}  p95 {e['p95_ms']:8.2f}  "
+          f"p99 {e['p99_ms']:8.2f}  max {e['max_ms']:8.2f} ms  it {e['iterations_median']:5.1f}  "
+          f"failures {e['failures']}/{e['n']}", flush=True)
+    for k, s in e["by_kind"].items():
+        print(f"{'':22s} {k:9s} median {s['median_ms']:8.2f}  p95 {s['p95_ms']:8.2f}  "
+              f"p99 {s['p99_ms']:8.2f}  max {s['max_ms']:8.2f} ms  it {s['iterations_median']:5.1f}  "
+              f"failures {s['failures']}/{s['n']}  (converged: median {s['converged_median_ms']:.2f}, "
+              f"p99 {s['converged_p99_ms']:.2f})", flush=True)
+
+
+def scaling_table(ms: Sequence[int] = (3, 5, 9, 15), Ns: Sequence[int] = (15, 30, 60),
+                  repeats: int = 5, quiet: bool = False) -> list[dict[str, Any]]:
+    """Median fatrop solve time (cold start, synthetic state: robots 0.2 m apart, the
+    tube a bulge, the object 0.3 m ahead, one obstacle hyperplane) per (m, N)."""
+    from tubeherd.config import Controller, Robots
+    from tubeherd.types import Rect
+
+    rows = []
+    robots = np.array([[0.8, 0.25, np.pi / 2], [0.6, 0.25, np.pi / 2]])
+    for m in ms:
+        s = np.arange(1, m + 1) / (m + 1)
+        J = np.zeros((2 * m, 4))
+        for j in range(m):
+            J[2 * j : 2 * j + 2, 0:2] = (1 - s[j]) * np.eye(2)
+            J[2 * j : 2 * j + 2, 2:4] = s[j] * np.eye(2)
+        q = (1 - s)[:, None] * robots[0, :2] + s[:, None] * robots[1, :2]
+        q = q + np.array([0.0, -0.09]) * np.sin(np.pi * s)[:, None]
+        for N in Ns:
+            ctrl = Controller(horizon=N)
+            P = EnvelopingProblem(ctrl, Robots(initial=((0.8, 0.25, 1.57), (0.6, 0.25, 1.57))),
+                                  Rect(0.015, 0.015, 1.385, 0.785), m, n_obstacles=1)
+            w = np.array([-20.0, 0.0])
+            obstacles = [(w, -1.0 + 20.0 * 1.0)]  # H_- at x = 1.0
+            ts, its, ok = [], [], 0
+            for _ in range(repeats):
+                r = P.solve(robots, q, J, np.array([0.7, 0.55]), 0.04, obstacles)
+                ts.append(1e3 * r.solve_time)
+                its.append(r.iterations)
+                ok += r.success
+            row = {"m": m, "N": N, "median_ms": float(np.median(ts)),
+                   "iterations": float(np.median(its)), "ms_per_iteration": float(np.median(ts) / max(np.median(its), 1)),
+                   "converged": ok, "repeats": repeats}
+            rows.append(row)
+    if not quiet:
+        print("\nscaling (tubeherd-fatrop, cold start, synthetic enveloping state, one obstacle)")
+        print("   m    N   median ms   iterations   ms/iteration")
+        for r in rows:
+            print(f"{r['m']:4d} {r['N']:4d} {r['median_ms']:11.2f} {r['iterations']:12.0f} "
+                  f"{r['ms_per_iteration']:14.3f}")
+    return rows

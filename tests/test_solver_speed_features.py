@@ -1,0 +1,116 @@
+"""Solver speed features: recorded problems, the JIT cache, RTI and the Opti baseline.
+
+No timing assertions: these check that the features give the same answers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tubeherd.bench.problems import DEFAULT_FIXTURE, build_problem, load, save
+from tubeherd.control import jit
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    return load(DEFAULT_FIXTURE)
+
+
+def _pick(recorded, kind, with_obstacles=True):
+    return next(p for p in recorded
+                if p.kind == kind and bool(p.args["obstacles"]) == with_obstacles
+                and p.recorded["success"])
+
+
+def test_fixture_has_both_kinds_obstacles_and_warm_starts(recorded, tmp_path):
+    kinds = {p.kind for p in recorded}
+    assert kinds == {"envelop", "transport"}
+    assert any(p.args["obstacles"] for p in recorded)
+    assert any("warm_states" in p.args for p in recorded)
+    assert DEFAULT_FIXTURE.stat().st_size < 400_000
+    save(recorded[:3], tmp_path / "x.npz")  # round trip
+    again = load(tmp_path / "x.npz")
+    np.testing.assert_array_equal(again[0].args["robots"], recorded[0].args["robots"])
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    d = tmp_path_factory.mktemp("jitcache")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("TUBEHERD_CACHE", str(d))
+    yield d
+    mp.undo()
+
+
+def _short(p):
+    """The recorded problem on a short horizon (N = 4): a compile of seconds."""
+    import copy
+
+    q = copy.deepcopy(p)
+    q.setup["controller"]["horizon"] = 4
+    q.setup["controller"]["control_steps"] = 1
+    q.args.pop("warm_states", None)
+    q.args.pop("warm_inputs", None)
+    q.args.pop("shift", None)
+    return q
+
+
+def test_jit_matches_interpreted_and_cache_is_reused(recorded, cache):
+    p = _short(_pick(recorded, "transport"))
+    interp = build_problem(p, jit=False)
+    n0 = jit.COMPILE_COUNT["n"]
+    compiled = build_problem(p, jit=True)
+    assert compiled.jit_library is not None
+    assert jit.COMPILE_COUNT["n"] == n0 + 1
+    lib = compiled.jit_library
+    import os
+
+    mtime = os.stat(lib).st_mtime_ns
+    again = build_problem(p, jit=True)  # same structure: loads the cached library
+    assert jit.COMPILE_COUNT["n"] == n0 + 1
+    assert again.jit_library == lib and os.stat(lib).st_mtime_ns == mtime
+    a = interp.solve(**p.solve_kwargs())
+    b = again.solve(**p.solve_kwargs())
+    assert a.success and b.success
+    np.testing.assert_allclose(b.inputs, a.inputs, atol=1e-6)
+    assert b.objective == pytest.approx(a.objective, rel=1e-8, abs=1e-10)
+
+
+def test_no_compiler_falls_back_with_a_warning(recorded, cache, monkeypatch):
+    p = _short(_pick(recorded, "transport"))
+    monkeypatch.setattr(jit, "find_compiler", lambda: None)
+    with pytest.warns(jit.JITUnavailableWarning):
+        P = build_problem(p, jit=True)
+    assert P.jit_library is None
+    assert P.solve(**p.solve_kwargs()).success
+
+
+@pytest.mark.parametrize("kind", ["envelop", "transport"])
+def test_rti_iterates_converge_to_the_full_solution(recorded, kind):
+    p = _pick(recorded, kind)
+    full = build_problem(p, solver="fatrop").solve(**p.solve_kwargs())
+    assert full.success
+    rti = build_problem(p, rti=True)
+    kw = p.solve_kwargs()
+    errs = []
+    res = None
+    for _ in range(8):
+        res = rti.solve(**{**kw, "warm": res if res is not None else kw.get("warm"),
+                           "shift": 0 if res is not None else kw.get("shift")})
+        errs.append(float(np.max(np.abs(res.inputs - full.inputs))))
+    assert errs[-1] < 1e-3
+    assert errs[-1] < errs[0] or errs[0] < 1e-3
+    assert res.objective == pytest.approx(full.objective, rel=1e-3, abs=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["envelop", "transport"])
+def test_opti_baseline_reaches_the_same_objective(recorded, kind):
+    from tubeherd.bench.solver import OptiProblem
+
+    p = _pick(recorded, kind)
+    ref = build_problem(p, solver="ipopt")
+    ours = ref.solve(**p.solve_kwargs())
+    base = OptiProblem(ref, kind).solve(p)
+    assert ours.success and base["success"]
+    assert base["objective"] == pytest.approx(ours.objective, rel=1e-4, abs=1e-6)
