@@ -36,6 +36,8 @@ ROBOT_Z = 0.03  # height of the robots' centre, m
 ROBOT_HALF_HEIGHT = 0.02
 TUBE_Z = 0.01  # height of the tube's axis above the floor, m
 WALL_HEIGHT = 0.06
+DRIVE_MASS = 0.8  # reflected inertia of the wheels and gearboxes on each slide joint, kg
+DRIVE_INERTIA = 2e-3  # and on the yaw joint, kg m^2
 
 
 @dataclass
@@ -116,9 +118,9 @@ def build(sc: Scenario) -> ModelLayout:
         name = f"robot{i + 1}"
         bodies.append(
             f'<body name="{name}" pos="{_f(pos[0], pos[1], ROBOT_Z)}">'
-            f'<joint name="{name}_x" type="slide" axis="1 0 0"/>'
-            f'<joint name="{name}_y" type="slide" axis="0 1 0"/>'
-            f'<joint name="{name}_yaw" type="hinge" axis="0 0 1" ref="0"/>'
+            f'<joint name="{name}_x" type="slide" axis="1 0 0" armature="{DRIVE_MASS}"/>'
+            f'<joint name="{name}_y" type="slide" axis="0 1 0" armature="{DRIVE_MASS}"/>'
+            f'<joint name="{name}_yaw" type="hinge" axis="0 0 1" armature="{DRIVE_INERTIA}"/>'
             f'<geom name="{name}" type="cylinder" size="{_f(rb.radius, ROBOT_HALF_HEIGHT)}" '
             f'mass="{rb.mass}" contype="{ROBOT}" conaffinity="{ROBOT | STATIC | OBJECT}" '
             f'rgba="{"0.1 0.45 0.8 1" if i == 0 else "0.1 0.6 0.3 1"}"/>'
@@ -165,17 +167,24 @@ def build(sc: Scenario) -> ModelLayout:
         f"</flexcomp>"
     )
 
-    # Actuators at each robot's site: forward speed, lateral no-slip, yaw rate.
+    # Actuators at each robot's site: forward speed, lateral no-slip, yaw rate. The
+    # forward and yaw gains keep kv dt / inertia <= 0.5 with the drives' reflected
+    # inertia, so they stay stable when their force limit clips them (the implicit
+    # treatment of the damping does not survive the clipping: a stiffer yaw gain made a
+    # robot spin at 0.85 rad/s when asked for 0.15). The lateral one never clips.
+    m_eff = rb.mass + DRIVE_MASS
+    i_eff = 0.5 * rb.mass * rb.radius**2 + DRIVE_INERTIA
+    dt = sim.timestep
     acts = []
     for i in (1, 2):
         s = f"robot{i}"
         f_max = rb.max_force
         acts.append(
-            f'<velocity name="{s}_v" site="{s}" gear="1 0 0 0 0 0" kv="{rb.mass * 1000:.6g}" '
+            f'<velocity name="{s}_v" site="{s}" gear="1 0 0 0 0 0" kv="{0.5 * m_eff / dt:.6g}" '
             f'forcelimited="true" forcerange="{_f(-f_max, f_max)}"/>'
             f'<velocity name="{s}_lateral" site="{s}" gear="0 1 0 0 0 0" kv="{rb.mass * 5e4:.6g}" '
             f'forcelimited="true" forcerange="{_f(-25 * f_max, 25 * f_max)}"/>'
-            f'<velocity name="{s}_w" site="{s}" gear="0 0 0 0 0 1" kv="{rb.mass * rb.radius**2 * 500:.6g}" '
+            f'<velocity name="{s}_w" site="{s}" gear="0 0 0 0 0 1" kv="{0.5 * i_eff / dt:.6g}" '
             f'forcelimited="true" forcerange="{_f(-f_max * rb.radius, f_max * rb.radius)}"/>'
         )
 
