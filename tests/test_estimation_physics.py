@@ -7,25 +7,27 @@ recorded once per module. The estimators are replayed causally on the recordings
 ``tubeherd bench estimation`` does.
 
 Measured on these recordings (mm; the scenario's least squares, window 10, ridge
-1e-6 m^2; ``tubeherd bench estimation`` pools 5 seeds):
+1e-4 m^2; ``tubeherd bench estimation`` pools 5 seeds):
 
 =========================== ============ ============== ===================
 figure                      default lsq  prior only     bound asserted
 =========================== ============ ============== ===================
-marker 1-step median, demo  0.14         0.09           <= 1
-marker 1-step median, all   0.21         0.65           <= 1
-marker 1-step p95, all      1.72         5.46           prior / lsq >= 2
-marker 1-step median, shear 0.43         2.55           prior / lsq >= 2
+marker 1-step median, demo  0.18         0.11           <= 1
+marker 1-step median, all   0.67         0.65           <= 1
+marker 1-step p95, all      2.18         5.43           prior / lsq >= 2
+marker 1-step median, shear 1.06         2.58           prior / lsq >= 2
 tube sum 4-step within 60   100 %        100 %          >= 90 %
-tube sum 4-step p95         31.4         53.1           prior / lsq >= 1.4
-object 1-step norm p95      2.1          3.2            all within 30
+tube sum 4-step p95         30.3         53.0           prior / lsq >= 1.4
+object 1-step norm p95      2.5          3.4            all within 30
 object 4-step within 30     100 %        100 %          >= 95 %
 =========================== ============ ============== ===================
 
 The prior alone is exact for rigid translations, which make up most of the demo
-drive; the learned J wins where the tube deforms (the quarter turn, the shear
-drive) and in the tails. The largest 4-step errors are windows that span a change
-of leg, where the new direction of dpsi was never in the window.
+drive, so the learned J does not beat it in the pooled median; it does beat it
+where the tube deforms (the quarter turn, the shear drive) and in the tails. A
+weaker ridge (1e-6) predicts one step 3x better here but plans worse in the closed
+loop, where J is used 30 steps ahead. The largest 4-step errors are windows that
+span a change of leg, where the new direction of dpsi was never in the window.
 """
 
 from __future__ import annotations
@@ -77,7 +79,7 @@ def figures(scenario, recordings):
 
 def test_the_default_is_the_scenarios_least_squares(scenario):
     default, variants = estimator_specs(scenario)
-    assert (default.kind, default.kw) == ("lsq", {"window": 10, "ridge": 1e-6})
+    assert (default.kind, default.kw) == ("lsq", {"window": 10, "ridge": 1e-4})
     assert {"lsq_w5", "lsq_w10", "lsq_w20", "lsq_w40", "broyden", "prior_only"} <= set(variants)
 
 
@@ -92,12 +94,12 @@ def test_the_drives_drag_the_object_and_move_the_markers(recordings):
 
 def test_one_step_marker_error_median_is_within_1_mm(figures):
     d = figures["default"]
-    assert d["demo"]["marker_one_step_error_m"]["median"] <= 1 * MM  # measured 0.14 mm
-    assert d["all"]["marker_one_step_error_m"]["median"] <= 1 * MM  # measured 0.21 mm
+    assert d["demo"]["marker_one_step_error_m"]["median"] <= 1 * MM  # measured 0.18 mm
+    assert d["all"]["marker_one_step_error_m"]["median"] <= 1 * MM  # measured 0.67 mm
 
 
 def test_learning_beats_the_prior_where_the_tube_deforms(figures):
-    """Measured factors: 3.2 on the pooled p95, 6.0 on the shear drive's median."""
+    """Measured factors: 2.5 on the pooled p95, 2.4 on the shear drive's median."""
     d, p = figures["default"], figures["prior"]
     key = "marker_one_step_error_m"
     assert p["all"][key]["p95"] >= 2.0 * d["all"][key]["p95"]
@@ -119,7 +121,7 @@ def test_object_prediction_error_is_within_3_cm_while_dragged(figures):
     d = figures["default"]["all"]
     one, four = d["object_one_step_error_m"], d["object_ns_step_error_m"]
     assert one["norm"]["n"] >= 150 and four["norm"]["n"] >= 150
-    assert one["norm"]["fraction_within"] == 1.0  # p95 measured 2.1 mm
+    assert one["norm"]["fraction_within"] == 1.0  # p95 measured 2.5 mm
     for c in "xy":
         assert one[c]["fraction_within"] == 1.0
         assert four[c]["fraction_within"] >= 0.95

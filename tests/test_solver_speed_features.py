@@ -1,4 +1,4 @@
-"""Solver speed features: recorded problems, the JIT cache, RTI and the Opti baseline.
+"""Solver speed features: recorded problems, the JIT cache and the Opti baseline.
 
 No timing assertions: these check that the features give the same answers.
 """
@@ -84,24 +84,6 @@ def test_no_compiler_falls_back_with_a_warning(recorded, cache, monkeypatch):
         P = build_problem(p, jit=True)
     assert P.jit_library is None
     assert P.solve(**p.solve_kwargs()).success
-
-
-@pytest.mark.parametrize("kind", ["envelop", "transport"])
-def test_rti_iterates_converge_to_the_full_solution(recorded, kind):
-    p = _pick(recorded, kind)
-    full = build_problem(p, solver="fatrop").solve(**p.solve_kwargs())
-    assert full.success
-    rti = build_problem(p, rti=True)
-    kw = p.solve_kwargs()
-    errs = []
-    res = None
-    for _ in range(8):
-        res = rti.solve(**{**kw, "warm": res if res is not None else kw.get("warm"),
-                           "shift": 0 if res is not None else kw.get("shift")})
-        errs.append(float(np.max(np.abs(res.inputs - full.inputs))))
-    assert errs[-1] < 1e-3
-    assert errs[-1] < errs[0] or errs[0] < 1e-3
-    assert res.objective == pytest.approx(full.objective, rel=1e-3, abs=1e-6)
 
 
 @pytest.mark.parametrize("kind", ["envelop", "transport"])

@@ -188,11 +188,19 @@ class EnvelopSettings(_Model):
 
     alpha_u: NonNegFloat = 1.0
     alpha_d: NonNegFloat = 10.0
-    alpha_t: NonNegFloat = 100.0
+    alpha_t: NonNegFloat = Field(
+        1.0,
+        description="weight of (14); with 100 the penalty's curvature at r_0 (alpha_t k_t / "
+        "r_0^4) made half the recorded solves hit the iteration limit and fig8c stall in "
+        "contact",
+    )
     alpha_o: NonNegFloat = 100.0
     Q_u: tuple[float, float, float, float] = (1.0, 0.1, 1.0, 0.1)
     K_d: tuple[float, float] = (1.0, 1.0)
     k_t: PositiveFloat = 1.0
+    object_margin: NonNegFloat = Field(
+        0.01, description="added to r_0 of (15): the soft constraint keeps this clearance, m"
+    )
     d_a: PositiveFloat = Field(0.35, description="steer term active below this ||p_v - p_t||, m")
     safe_margin: PositiveFloat = Field(0.05, description="d_min of eq. (20), m")
     done_distance: PositiveFloat = 0.02
@@ -213,7 +221,12 @@ class TransportSettings(_Model):
 class EstimatorSettings(_Model):
     kind: Literal["lsq", "broyden"] = "lsq"
     window: Annotated[int, Field(ge=2)] = 10
-    ridge: NonNegFloat = Field(1e-6, description="weight of the prior in the fit, m^2 (1 mm of motion)")
+    ridge: NonNegFloat = Field(
+        1e-4,
+        description="weight of the prior in the fit, m^2 (10 mm of motion). 1e-6 predicts one "
+        "step 3x better open loop but plans worse in closed loop (fig9b: enveloping 2.4 s vs "
+        "8.9 s, and a contact)",
+    )
 
 
 class Controller(_Model):
@@ -225,6 +238,9 @@ class Controller(_Model):
     solver: Literal["fatrop", "ipopt"] = "fatrop"
     avoidance: Literal["maxmargin", "apf"] = "maxmargin"
     obstacle_range: PositiveFloat = Field(0.3, description="obstacles nearer than this are used, m")
+    distance_margin: NonNegFloat = Field(
+        0.005, description="(7e)/(22d) tightened by this on both sides in the MPC, m"
+    )
     wall_margin: NonNegFloat = Field(
         0.015, description="robots, markers and object kept this far inside the walls, m"
     )

@@ -30,6 +30,11 @@ import numpy as np
 
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "paper"
 TABLE1 = ("2x4", "1x4", "1x2")
+# A second Table I layout: the cubes centred 2 cm right of robot 1's path, so that
+# robot 1 and the right half of the tube head straight for them.
+CENTRED = ("obstacles.0.center=[0.87, 0.36]",)
+# Enveloping-only runs stop after 60 s simulated (the missions take 2-15 s).
+ENVELOP_LIMIT = ("simulation.time_limit=60",)
 FIGURES = ("fig8a", "fig8b", "fig8c", "fig9a", "fig9b", "fig9c", "fig9d")
 METHODS = ("maxmargin", "apf")
 SCALING_M = (3, 5, 7, 9)
@@ -85,13 +90,15 @@ def _table1_success(s: dict[str, Any]) -> bool:
 
 def jobs_for(out: Path, runs: int) -> list[Job]:
     jobs = []
-    for size in TABLE1:
-        for method in METHODS:
-            for seed in range(runs):
-                jobs.append(Job(
-                    f"table1/{size}/{method}/{seed}", str(SCENARIO_DIR / f"table1_{size}.yaml"),
-                    seed, "envelop", (f"controller.avoidance={method}",),
-                    str(out / "runs" / f"table1_{size}_{method}_seed{seed}"), figures=True))
+    for layout, extra in (("table1", ()), ("table1_centred", CENTRED)):
+        for size in TABLE1:
+            for method in METHODS:
+                for seed in range(runs):
+                    jobs.append(Job(
+                        f"{layout}/{size}/{method}/{seed}",
+                        str(SCENARIO_DIR / f"table1_{size}.yaml"), seed, "envelop",
+                        (f"controller.avoidance={method}", *ENVELOP_LIMIT, *extra),
+                        str(out / "runs" / f"{layout}_{size}_{method}_seed{seed}"), figures=True))
     for name in FIGURES:
         jobs.append(Job(f"figure/{name}", str(SCENARIO_DIR / f"{name}.yaml"), 0, "delivered", (),
                         str(out / "runs" / name), figures=True))
@@ -99,7 +106,7 @@ def jobs_for(out: Path, runs: int) -> list[Job]:
         for method in METHODS:
             jobs.append(Job(
                 f"scaling/{m}/{method}", str(SCENARIO_DIR / f"{SCALING_SCENARIO}.yaml"), 0,
-                "envelop", (f"controller.avoidance={method}", f"tube.markers={m}"),
+                "envelop", (f"controller.avoidance={method}", f"tube.markers={m}", *ENVELOP_LIMIT),
                 str(out / "runs" / f"scaling_m{m}_{method}"), figures=False))
     return jobs
 
@@ -133,19 +140,26 @@ def _stats_s(times: list[float]) -> dict[str, float | None]:
             "median_s": statistics.median(times), "n": len(times)}
 
 
-def summarise(results: dict[str, dict[str, Any]], runs: int) -> dict[str, Any]:
-    table1: dict[str, dict[str, Any]] = {}
-    table1_runs: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    times: dict[str, list[float]] = {m: [] for m in METHODS}
+def _table1(results: dict[str, dict[str, Any]], layout: str, runs: int, times=None):  # noqa: ANN001
+    table: dict[str, dict[str, Any]] = {}
+    rows: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for size in TABLE1:
-        table1[size] = {"runs": runs}
-        table1_runs[size] = {}
+        table[size] = {"runs": runs}
+        rows[size] = {}
         for method in METHODS:
-            rs = [results[f"table1/{size}/{method}/{seed}"] for seed in range(runs)]
-            table1[size][method] = sum(_table1_success(r["summary"]) for r in rs)
-            table1_runs[size][method] = [_run_row(r) for r in rs]
-            for r in rs:
-                times[method] += r["envelop_solve_times_s"]
+            rs = [results[f"{layout}/{size}/{method}/{seed}"] for seed in range(runs)]
+            table[size][method] = sum(_table1_success(r["summary"]) for r in rs)
+            rows[size][method] = [_run_row(r) for r in rs]
+            if times is not None:
+                for r in rs:
+                    times[method] += r["envelop_solve_times_s"]
+    return table, rows
+
+
+def summarise(results: dict[str, dict[str, Any]], runs: int) -> dict[str, Any]:
+    times: dict[str, list[float]] = {m: [] for m in METHODS}
+    table1, table1_runs = _table1(results, "table1", runs, times)
+    centred, centred_runs = _table1(results, "table1_centred", runs)
     figures = {name: _run_row(results[f"figure/{name}"]) for name in FIGURES}
     scaling = {
         str(m): {method: _scaling_row(results[f"scaling/{m}/{method}"]) for method in METHODS}
@@ -156,6 +170,8 @@ def summarise(results: dict[str, dict[str, Any]], runs: int) -> dict[str, Any]:
     return {
         "table1": table1,
         "table1_runs": table1_runs,
+        "table1_centred": centred,
+        "table1_centred_runs": centred_runs,
         "table2": {m: _stats_s(times[m]) for m in METHODS},
         "figures": figures,
         "scaling": scaling,
@@ -224,7 +240,8 @@ def render(d: dict[str, Any], out: Path) -> str:
              "Every number here is in `results.json`. Simulation: MuJoCo 4.0 (elastic-rod tube, "
              "unicycle robots, Coulomb friction), the paper's parameters (N = 30, N_s = 4, "
              "dt = 0.15 s, m = 3 unless said). Runs differ by seed through small perturbations "
-             "of the start poses.", ""]
+             "of the start poses. Enveloping-only runs (Table I, scaling) stop after 60 s "
+             "simulated.", ""]
     # Table I
     lines += ["## Table I: passing cube obstacles while enveloping", "",
               f"Successful runs (enveloping completed without touching the obstacle) out of {runs}.", "",
@@ -270,6 +287,27 @@ def render(d: dict[str, Any], out: Path) -> str:
         for size, seed, r in mm_fail:
             lines.append(f"- {size} cubes, seed {seed}: {r['outcome']} ({r['reason']})")
         lines.append("")
+    lines += ["### Table I, second layout: cubes centred 2 cm right of robot 1's path", "",
+              "The same obstacles moved to x = 0.87 m, so that robot 1 and the right half of "
+              "the tube head straight for them (a face-on approach).", "",
+              "| obstacle | max-margin | APF |", "|---|---|---|"]
+    for size, row in d["table1_centred"].items():
+        lines.append(f"| {size} cubes | {row['maxmargin']}/{runs} | {row['apf']}/{runs} |")
+    lines += ["", "| obstacle | method | seed | outcome | enveloping s | min obstacle clearance | reason |",
+              "|---|---|---|---|---|---|---|"]
+    for size, methods in d["table1_centred_runs"].items():
+        for method, rows in methods.items():
+            for seed, r in enumerate(rows):
+                lines.append(f"| {size} | {method} | {seed} | {r['outcome']} | {_f(r['envelop_s'], 1)} | "
+                             f"{_f(r['min_obstacle_m'])} | {r['reason']} |")
+    for size, methods in d["table1_centred_runs"].items():
+        for method, rows in methods.items():
+            r = rows[0]
+            if not (r["outcome"] == "enveloped" and (r["min_obstacle_m"] or 0) > 0):
+                rel = os.path.relpath(Path(r["out"]) / "snapshots.png", out)
+                lines += ["", f"{method}, {size} cubes, centred, seed 0: {r['outcome']}.", "",
+                          f"![{method} {size} centred]({rel})"]
+    lines.append("")
     # Table II
     lines += ["## Table II: time per solve of (7)", "",
               "| method | mean s | min s | max s | median s | solves | paper mean s | paper min s | paper max s |",

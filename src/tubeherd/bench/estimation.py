@@ -161,16 +161,17 @@ def estimator_specs(scenario: Scenario) -> tuple[EstimatorSpec, dict[str, Estima
     """The scenario's estimator (``controller.estimator``, built as the controllers
     build it) and the variants: least squares with windows 5, 10, 20, 40 at the
     scenario's ridge, Broyden with its default gain at the scenario's ridge, least
-    squares with window 10 at a 100 times stronger ridge (1e-4 m^2, the default until
-    this benchmark showed it 3x worse in the median), and the prior-only baseline."""
+    squares with window 10 at a 100 times weaker ridge (1e-6 m^2), and the prior-only
+    baseline."""
     e = scenario.controller.estimator
     default = EstimatorSpec(e.kind, {"window": e.window, "ridge": e.ridge})
     variants = {
         f"lsq_w{w}": EstimatorSpec("lsq", {"window": w, "ridge": e.ridge}) for w in (5, 10, 20, 40)
     }
     variants["broyden"] = EstimatorSpec("broyden", {"ridge": e.ridge})
-    # A strong pull to the prior (the prior weighs like 10 mm of motion).
-    variants["lsq_w10_ridge1e-4"] = EstimatorSpec("lsq", {"window": 10, "ridge": 1e-4})
+    # A weak pull to the prior (it weighs like 1 mm of motion): better one step ahead
+    # open loop, worse in the closed loop, where J is used 30 steps ahead.
+    variants["lsq_w10_ridge1e-6"] = EstimatorSpec("lsq", {"window": 10, "ridge": 1e-6})
     variants["prior_only"] = EstimatorSpec("prior")
     return default, variants
 

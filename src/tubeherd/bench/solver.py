@@ -9,9 +9,11 @@ and near steady state) on one core and compares, in the same run:
 - ``tubeherd-ipopt``: tubeherd's SX multiple-shooting form with IPOPT;
 - ``tubeherd-fatrop``: the same with fatrop (the controllers' default);
 - ``tubeherd-fatrop-jit``: the same with compiled functions (cached, see
-  :mod:`tubeherd.control.jit`);
-- ``tubeherd-rti``: one SQP iteration per call (sqpmethod + hpipm), the
-  multipliers carried from call to call.
+  :mod:`tubeherd.control.jit`).
+
+A real-time-iteration mode (one SQP step per control period) is not here yet:
+CasADi 3.8.2's ``sqpmethod`` returned its initial guess unchanged on these
+problems with hpipm, qrqp and OSQP alike.
 
 Each problem is solved with the warm start the controller passed when it was
 recorded. Then a scaling table: fatrop solve time for m in {3, 5, 9, 15} and N
@@ -180,7 +182,6 @@ METHODS: dict[str, Callable[[RecordedProblem, dict], dict]] = {
     "tubeherd-ipopt": _tubeherd(solver="ipopt"),
     "tubeherd-fatrop": _tubeherd(solver="fatrop"),
     "tubeherd-fatrop-jit": _tubeherd(solver="fatrop", jit=True),
-    "tubeherd-rti": _tubeherd(rti=True),
 }
 
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from tubeherd import avoidance
-from tubeherd.config import Scenario
+from tubeherd.config import Controller, Scenario
 from tubeherd.control import costs
 from tubeherd.control.ocp import EnvelopingProblem, MPCResult, TransportProblem
 from tubeherd.estimation import make_estimator, marker_prior, object_prior
@@ -104,6 +104,28 @@ class StepRecord:
     n_obstacles: int
     predicted: np.ndarray | None
     excitation: float
+
+
+def _problem_args(scenario: Scenario, n_obstacles: int, solver: str | None) -> dict:
+    """The constructor arguments both MPC problems take from a scenario."""
+    return {
+        "controller": _tightened(scenario),
+        "robots": scenario.robots,
+        "arena": _inner_arena(scenario),
+        "n_obstacles": n_obstacles,
+        "solver": solver,
+        "dt": scenario.simulation.control_period,
+    }
+
+
+def _tightened(scenario: Scenario) -> Controller:
+    """The controller settings with the robot-distance range (7e)/(22d) tightened by
+    ``distance_margin`` on both sides, so that the real robots, which follow the plan
+    with some lag, stay within the scenario's range."""
+    c = scenario.controller
+    lo, hi = c.robot_distance
+    g = c.distance_margin
+    return c.model_copy(update={"robot_distance": (lo + g, hi - g)})
 
 
 def _inner_arena(scenario: Scenario) -> Rect:
@@ -226,15 +248,7 @@ class EnvelopingController(_MPCController):
         super().__init__(scenario, marker_prior(m))
         self.m = m
         self.settings = scenario.controller.envelop
-        self.problem = EnvelopingProblem(
-            scenario.controller,
-            scenario.robots,
-            _inner_arena(scenario),
-            m,
-            n_obstacles=n_obstacles,
-            solver=solver,
-            dt=scenario.simulation.control_period,
-        )
+        self.problem = EnvelopingProblem(m=m, **_problem_args(scenario, n_obstacles, solver))
         self.last: StepRecord | None = None
 
     def errors(self, obs: Observation) -> tuple[float, float]:
@@ -282,7 +296,7 @@ class EnvelopingController(_MPCController):
 
             def solve(weights):  # noqa: ANN001, ANN202
                 return self.problem.solve(
-                    obs.robots, q, J, p_t, r_t, obstacles,
+                    obs.robots, q, J, p_t, r_t + s.object_margin, obstacles,
                     alpha_theta=a_theta if weights is None else 0.0,
                     steer_active=steer and weights is None, weights=weights,
                     warm=self._plan, shift=self._plan_index,
@@ -315,14 +329,7 @@ class TransportController(_MPCController):
     def __init__(self, scenario: Scenario, *, n_obstacles: int = 4, solver: str | None = None):
         super().__init__(scenario, object_prior())
         self.settings = scenario.controller.transport
-        self.problem = TransportProblem(
-            scenario.controller,
-            scenario.robots,
-            _inner_arena(scenario),
-            n_obstacles=n_obstacles,
-            solver=solver,
-            dt=scenario.simulation.control_period,
-        )
+        self.problem = TransportProblem(**_problem_args(scenario, n_obstacles, solver))
         self.last: StepRecord | None = None
 
     def _retry_weights(self) -> dict[str, float]:

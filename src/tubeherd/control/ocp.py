@@ -110,8 +110,6 @@ class _MultipleShootingProblem:
         tol: float | None,
         solver_options: dict[str, Any] | None,
         jit: bool | None = None,
-        rti: bool = False,
-        rti_iterations: int = 1,
     ) -> None:
         self.controller = controller
         self.robots = robots
@@ -125,10 +123,6 @@ class _MultipleShootingProblem:
             raise ValueError(f"dt must be positive, got {dt}")
         self._tol = tol
         self._solver_options = dict(solver_options or {})
-        self._rti = bool(rti)
-        self._rti_iterations = int(rti_iterations)
-        if self._rti_iterations < 1:
-            raise ValueError(f"rti_iterations must be at least 1, got {rti_iterations}")
         self._jit = _want_jit(jit) if jit is not False else False
         self._pblocks: list[tuple[str, int]] = []
         self._psyms: list[ca.SX] = []
@@ -282,8 +276,6 @@ class _MultipleShootingProblem:
             nlp = {"x": wvar, "f": f, "g": ca.vertcat(*g), "p": P}
         self._nlp = nlp
         self._solver, self.jit_library = self._make_solver(nlp)
-        self._lam_g: np.ndarray | None = None
-        self._lam_x: np.ndarray | None = None
 
     def _structured_nlp(self, X, U, P, stage_g, stage_f) -> dict[str, ca.MX]:  # noqa: ANN001
         """The same NLP written with one SX function per kind of stage, mapped over the horizon.
@@ -318,7 +310,7 @@ class _MultipleShootingProblem:
 
     def _make_solver(self, nlp: dict) -> tuple[ca.Function, str | None]:
         """The solver on the interpreted NLP, or on its compiled functions when ``jit``."""
-        plugin, opts = self._plugin_options(self._equality)
+        plugin, opts = self.solver_name, self._options(self._equality)
         solver = ca.nlpsol("mpc", plugin, nlp, opts)
         if not self._jit:
             return solver, None
@@ -332,27 +324,6 @@ class _MultipleShootingProblem:
 
     def _param_index(self, name: str) -> int:
         return [n for n, _ in self._pblocks].index(name)
-
-    def _plugin_options(self, equality: list[bool]) -> tuple[str, dict[str, Any]]:
-        """The nlpsol plugin and its options: the chosen solver, or sqpmethod for RTI."""
-        if not self._rti:
-            return self.solver_name, self._options(equality)
-        opts: dict[str, Any] = {
-            "max_iter": self._rti_iterations,
-            "qpsol": "hpipm",  # structured (Riccati) QP solver of the CasADi wheel
-            "qpsol_options": {"error_on_fail": False},
-            "convexify_strategy": "eigen-clip",
-            "convexify_margin": 1e-6,
-            "print_header": False,
-            "print_iteration": False,
-            "print_status": False,
-            "print_time": False,
-            "error_on_fail": False,
-            "tol_pr": 1e-6,
-            "tol_du": 1e-6,
-        }
-        opts.update(self._solver_options)
-        return "sqpmethod", opts
 
     def _options(self, equality: list[bool]) -> dict[str, Any]:
         c = self.controller
@@ -445,15 +416,7 @@ class _MultipleShootingProblem:
                 "objective": float("nan"),
             }
         try:
-            kw: dict[str, Any] = {}
-            if self._rti and self._lam_g is not None:
-                # RTI: the SQP step needs the multipliers of the previous iterate.
-                kw = {"lam_g0": self._lam_g, "lam_x0": self._lam_x}
-            sol = self._solver(x0=w0, p=pvec, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg,
-                               **kw)
-            if self._rti:
-                self._lam_g = np.asarray(sol["lam_g"], dtype=float).reshape(-1)
-                self._lam_x = np.asarray(sol["lam_x"], dtype=float).reshape(-1)
+            sol = self._solver(x0=w0, p=pvec, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
             elapsed = time.perf_counter() - t0
             stats = self._solver.stats()
             w = np.asarray(sol["x"], dtype=float).reshape(-1)
@@ -461,12 +424,6 @@ class _MultipleShootingProblem:
             if not isinstance(status, str):
                 status = f"{stats.get('unified_return_status', '')} ({status})"
             success = bool(stats.get("success", False)) and bool(np.all(np.isfinite(w)))
-            if self._rti:
-                # One SQP step by design: it succeeded when its QP was solved.
-                success = status in ("Maximum_Iterations_Exceeded", "Solve_Succeeded") and bool(
-                    np.all(np.isfinite(w))
-                )
-                stats["iter_count"] = max(int(stats.get("iter_count", 0)), 1) if success else 0
             return {
                 "w": w,
                 "success": success,
@@ -653,11 +610,8 @@ class EnvelopingProblem(_MultipleShootingProblem):
         apf_gain: float | None = None,
         apf_range: float | None = None,
         jit: bool = False,
-        rti: bool = False,
-        rti_iterations: int = 1,
     ) -> None:
-        super().__init__(controller, robots, arena, solver, dt, tol, solver_options, jit, rti,
-                         rti_iterations)
+        super().__init__(controller, robots, arena, solver, dt, tol, solver_options, jit)
         if m < 1 or m % 2 == 0:
             raise ValueError(f"m must be a positive odd number, got {m}")
         if n_obstacles < 0:
@@ -857,11 +811,8 @@ class TransportProblem(_MultipleShootingProblem):
         apf_gain: float | None = None,
         apf_range: float | None = None,
         jit: bool = False,
-        rti: bool = False,
-        rti_iterations: int = 1,
     ) -> None:
-        super().__init__(controller, robots, arena, solver, dt, tol, solver_options, jit, rti,
-                         rti_iterations)
+        super().__init__(controller, robots, arena, solver, dt, tol, solver_options, jit)
         if n_obstacles < 0:
             raise ValueError(f"n_obstacles must be non-negative, got {n_obstacles}")
         self.n_obstacles = n_obstacles
