@@ -239,7 +239,7 @@ class Controller(_Model):
     avoidance: Literal["maxmargin", "apf"] = "maxmargin"
     obstacle_range: PositiveFloat = Field(0.3, description="obstacles nearer than this are used, m")
     distance_margin: NonNegFloat = Field(
-        0.005, description="(7e)/(22d) tightened by this on both sides in the MPC, m"
+        0.01, description="(7e)/(22d) tightened by this on both sides in the MPC, m"
     )
     wall_margin: NonNegFloat = Field(
         0.015, description="robots, markers and object kept this far inside the walls, m"
