@@ -15,3 +15,6 @@ objects:
 obstacles:
   - {type: box, center: [0.50, 0.28], size: [0.08, 0.16], angle: 0.2}
 receptacle: {center: [0.15, 0.65], size: [0.25, 0.25]}
+# The paper counts a mission delivered when p_t is inside the receptacle; the demo
+# goes on until the whole object is.
+simulation: {delivered_when: object_inside}

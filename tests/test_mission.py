@@ -61,6 +61,16 @@ def test_supervisor_returns_to_enveloping_when_the_object_escapes():
     assert sup.transitions[-1].reason == "the object left the tube's loop"
 
 
+def test_supervisor_can_wait_for_the_whole_object():
+    # p_t 1 cm inside the receptacle's right edge, the 4 cm square half out.
+    edge = np.array([RECEPTACLE.xmax - 0.01, RECEPTACLE.center[1]])
+    assert Supervisor(stage="transport").update(_obs(edge), False) == "delivered"
+    sup = Supervisor(stage="transport", whole_object=True)
+    assert sup.update(_obs(edge), False) == "transport"
+    assert sup.update(_obs(edge - [0.02, 0.0]), False) == "delivered"
+    assert sup.transitions[-1].reason == "the whole object inside the receptacle"
+
+
 def test_supervisor_stops_after_enveloping_when_asked():
     sup = Supervisor(until="envelop")
     assert sup.update(_obs(np.array([0.7, 0.45])), enveloped=True) == "done"

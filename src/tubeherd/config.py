@@ -168,6 +168,11 @@ class Simulation(_Model):
         (0.005, 0.02), description="uniform perturbation of the robots' start poses (m, rad), by seed"
     )
     observation_noise: NonNegFloat = Field(0.0, description="std of the camera's position noise, m")
+    delivered_when: Literal["center_inside", "object_inside"] = Field(
+        "center_inside",
+        description="delivered when p_t is inside the receptacle (the paper's criterion) or "
+        "when the whole object is",
+    )
 
     @model_validator(mode="after")
     def _period(self) -> Simulation:

@@ -56,6 +56,7 @@ class Supervisor:
     """The stage machine of a mission (pure: observations in, stage out)."""
 
     until: str = "delivered"  # "envelop" stops after the enveloping
+    whole_object: bool = False  # delivered only when every outline point is inside
     stage: str = "envelop"
     transitions: list[Transition] = field(default_factory=list)
     escape_patience: int = 3
@@ -69,7 +70,9 @@ class Supervisor:
             target = "done" if self.until == "envelop" else "transport"
             self._go(obs.t, target, "||p_v - p_t|| and theta within their thresholds")
         elif self.stage == "transport":
-            if obs.receptacle.contains(p_t):
+            if self.whole_object and obs.receptacle.contains(obs.object_outline).all():
+                self._go(obs.t, "delivered", "the whole object inside the receptacle")
+            elif not self.whole_object and obs.receptacle.contains(p_t):
                 self._go(obs.t, "delivered", "p_t inside the receptacle")
             elif not object_in_loop(obs, p_t, r_t):
                 self._outside += 1
@@ -176,7 +179,7 @@ def run_mission(
     world = World(scenario)
     envelop = EnvelopingController(scenario)
     transport = TransportController(scenario)
-    sup = Supervisor(until=until)
+    sup = Supervisor(until=until, whole_object=sim.delivered_when == "object_inside")
     obs = world.reset(seed)
     if log:
         log.write({
