@@ -71,6 +71,11 @@ BROKEN = [
     (("simulation", "control_period"), 0.151, ["control_period", "whole number of timesteps"]),
     (("controller", "robot_distance"), [0.2, 0.1], ["robot_distance", "minimum must be below maximum"]),
     (("controller", "solver"), "cplex", ["controller.solver", "cplex"]),
+    (("controller", "distance_margin"), 0.08, ["distance_margin 0.08", "leaves no robot distance"]),
+    (("controller", "envelop", "K_d"), [-1.0, 1.0], ["controller.envelop.K_d.0", "greater than 0"]),
+    (("simulation", "time_limit"), float("inf"), ["simulation.time_limit", "finite"]),
+    (("robots", "initial"), [[0.80, 0.05, 1.5708], [0.60, 0.05, 1.5708]],
+     ["tube's starting arc", "leaves the arena"]),
 ]
 
 
@@ -125,6 +130,10 @@ def test_overrides_reach_nested_and_listed_keys():
     assert BASE["objects"][0]["mass"] == 0.1  # the original is untouched
     with pytest.raises(ScenarioError, match="expected key=value"):
         apply_overrides(BASE, ["controller.horizon"])
+    with pytest.raises(ScenarioError, match="not valid YAML"):
+        apply_overrides(BASE, ["controller.horizon=[1"])
+    with pytest.raises(ScenarioError, match="key before '=' is empty"):
+        apply_overrides(BASE, ["=3"])
 
 
 def test_load_scenario_applies_overrides(tmp_path):

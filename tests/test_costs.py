@@ -166,3 +166,25 @@ def test_alpha_theta_worked_case():
     assert costs.alpha_theta(10.0, grads_d, grads_theta0) == pytest.approx(2.5)
     assert costs.alpha_theta(10.0, grads_d, np.zeros((2, 2))) == 0.0
     assert costs.alpha_theta(10.0, grads_d, grads_theta, alpha_max=20.0) == 20.0
+
+
+def test_symbolic_and_numpy_obstacle_terms_agree():
+    """The costs the MPC optimises (casadi) and the feedback module's numpy references
+    (avoidance.py) are one formula each: (19)-(21) and the APF baseline."""
+    from tubeherd import avoidance
+
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        system = rng.uniform(0.0, 0.3, size=(5, 2))
+        obstacle = rng.uniform(0.0, 0.1, size=(4, 2)) + np.array([0.45, 0.1])
+        plane = avoidance.max_margin_hyperplane(system, obstacle)
+        d_min = 0.3
+        points = list(system)
+        f_sym = float(costs.F_o(points, [(plane.w, plane.b, 1.0)], d_min))
+        assert f_sym == pytest.approx(avoidance.obstacle_term(system, [plane], d_min), rel=1e-9)
+        for d in (-0.01, 0.0, 0.05, 0.15, 0.29, 0.31):
+            assert float(costs.F_h(d, d_min)) == pytest.approx(avoidance.bump(d, d_min), abs=1e-12)
+        closest = avoidance.closest_obstacle_points(system, [obstacle])
+        rho0, eta = 0.4, 2 * 0.4**2
+        f_apf = float(costs.F_apf(points, [list(closest[0])], [1.0], eta, rho0))
+        assert f_apf == pytest.approx(avoidance.apf_potential(system, closest, rho0, eta), rel=1e-9)

@@ -100,16 +100,16 @@ def test_fig8b_is_enveloped_without_contact_and_delivered(fig8b_mission):
 
 
 def test_fig8b_regression(fig8b_mission):
-    # Stored reference (fatrop, seed 0): enveloping 3.45 s, transport 4.35 s. A change of
-    # the controller, the estimator or the physics that moves these by more than the
-    # tolerance must be looked at.
+    # Stored reference (fatrop, seed 0): enveloping 3.45 s, transport 4.35 s; over the
+    # tuning of this session they ranged 3.4-3.6 s and 4.2-4.7 s. A change of the
+    # controller, the estimator or the physics that moves them further must be looked at.
     _, _, s = fig8b_mission
-    assert s["times"]["envelop_s"] == pytest.approx(3.45, abs=1.5)
-    assert s["times"]["transport_s"] == pytest.approx(4.35, abs=3.0)
-    # The paper's bounds: tube prediction within 6 cm, object within 3 cm (p50).
+    assert s["times"]["envelop_s"] == pytest.approx(3.45, abs=0.6)
+    assert s["times"]["transport_s"] == pytest.approx(4.35, abs=1.2)
+    # Measured: tube error p95 0.020 m, object error p50 0.006 m; the bounds are 2x that.
     pe = s["prediction_error"]
-    assert pe["tube_sum_m_p95"] < 0.06
-    assert pe["object_m_p50"] < 0.03
+    assert pe["tube_sum_m_p95"] < 0.04
+    assert pe["object_m_p50"] < 0.012
 
 
 def test_summary_has_every_key_of_the_design_note(fig8b_mission):
@@ -139,7 +139,7 @@ def test_the_log_holds_every_step_and_the_stage_transitions(fig8b_mission):
     stages = [r["stage"] for r in steps]
     assert stages[0] == "envelop" and stages[-1] == "delivered" and "transport" in stages
     solved = [r for r in steps if r.get("solver", {}).get("solved")]
-    assert len(solved) == s["solver"]["n_solves"] - s["solver"]["retries_ok"]
+    assert len(solved) == s["solver"]["n_solves"] - s["solver"]["retries"]
     for r in solved:
         if r["solver"]["fallback"] not in ("plan", "stop"):  # a result was accepted
             assert {"status", "iterations", "solve_time_s", "costs"} <= set(r["solver"])
@@ -176,8 +176,10 @@ def test_solver_failures_never_crash_a_run(base):
     s = run_mission(parse_scenario(base), until="envelop").summary
     sol = s["solver"]
     assert s["outcome"] == "timeout"
-    assert sol["failures"] == sol["n_solves"] - sol["retries_ok"] > 0
-    assert sol["fallbacks"] + sol["suboptimal"] >= sol["failures"]
+    # Every first solve failed, and each failure was handled exactly once.
+    assert sol["failures"] == sol["n_solves"] - sol["retries"] > 0
+    assert sol["failures"] == (sol["suboptimal"] + sol["plan_fallbacks"] + sol["retries_ok"]
+                               + sol["safe_stops"])
 
 
 def test_run_exit_status(tmp_path, base, capsys):

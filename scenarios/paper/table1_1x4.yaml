@@ -4,7 +4,9 @@
 # that driving straight would run robot 1 and the tube's right half into them: the
 # system must swerve left as a whole. This is where the paper saw APF fail (its
 # two tube ends pulled apart by conflicting repulsions) and max-margin succeed
-# (3/3 each). Seeds perturb the start poses (simulation.start_jitter).
+# (3/3 each). Seeds perturb the start poses (simulation.start_jitter). The three
+# sizes share their near (left) edge here, so 1x2 and 1x4 show the system the same
+# face; `tubeherd reproduce` also runs them centred on robot 1's path, where they differ.
 schema_version: 1
 name: table1_1x4
 description: 1x4 cubes beside robot 1's way to the object.

@@ -57,12 +57,20 @@ def _load(path: str, overrides: Sequence[str] = ()):  # noqa: ANN202
         raise UsageError("\n".join(f"{e.source}: {p}" for p in e.problems)) from None
 
 
+def _out_dir(path: str | Path, flag: str = "--out") -> Path:
+    """An output folder that can be made: neither it nor any existing parent is a file."""
+    p = Path(path)
+    for q in (p, *p.parents):
+        if q.exists() and not q.is_dir():
+            raise UsageError(f"{flag} {path}: {q} is a file, not a folder")
+    return p
+
+
 def _out_path(path: str | Path, suffixes: tuple[str, ...]) -> Path:
     p = Path(path)
     if p.suffix.lower() not in suffixes:
         raise UsageError(f"--out {path}: expected a file ending in {' or '.join(suffixes)}")
-    if p.parent and p.parent.exists() and not p.parent.is_dir():
-        raise UsageError(f"--out {path}: {p.parent} is not a folder")
+    _out_dir(p.parent)
     return p
 
 
@@ -98,9 +106,7 @@ def _scripted_demo(args: argparse.Namespace) -> int:
     from tubeherd.sim.drive import drive_duration, scripted_command
 
     sc = _load(args.scenario, args.set or ())
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
+    out = _out_dir(args.out)
     print(f"{args.scenario}: valid ({sc.name})")
     with World(sc) as world:
         obs = world.reset(args.seed)
@@ -131,10 +137,7 @@ def _scripted_demo(args: argparse.Namespace) -> int:
 
 
 def _run_dir(out: str | None, name: str) -> Path:
-    p = Path(out) if out else Path("out") / "runs" / name
-    if p.exists() and not p.is_dir():
-        raise UsageError(f"--out {p}: exists and is not a folder")
-    return p
+    return _out_dir(Path(out) if out else Path("out") / "runs" / name)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -172,7 +175,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         log = log / "run.jsonl"
     if not log.is_file():
         raise UsageError(f"{args.log}: no run log there")
-    out = Path(args.out) if args.out else log.parent
+    out = _out_dir(args.out) if args.out else log.parent
     try:
         written = make_figures(log, out)
     except (ValueError, KeyError) as e:
@@ -233,9 +236,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         raise UsageError(f"--runs {args.runs}: must be at least 1")
     if args.jobs < 1:
         raise UsageError(f"--jobs {args.jobs}: must be at least 1")
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a folder")
+    out = _out_dir(args.out)
     jobs = jobs_for(out, args.runs)
     for job in jobs:  # every scenario is checked before anything runs or is written
         try:
@@ -337,12 +338,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from tubeherd.sim import SimulationDiverged
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
     except UsageError as e:
         return _fail(str(e))
+    except OSError as e:  # an output path that cannot be written
+        return _fail(f"{e.filename or ''}: {e.strerror or e}")
+    except SimulationDiverged as e:
+        print(f"tubeherd: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         return 130
 

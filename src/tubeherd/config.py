@@ -23,10 +23,11 @@ from tubeherd.types import Rect
 
 SCHEMA_VERSION = 1
 
-PositiveFloat = Annotated[float, Field(gt=0)]
-NonNegFloat = Annotated[float, Field(ge=0)]
-Point = tuple[float, float]
-Pose = tuple[float, float, float]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Point = tuple[Finite, Finite]
+Pose = tuple[Finite, Finite, Finite]
 
 
 class _Model(BaseModel):
@@ -123,7 +124,7 @@ class BoxObstacle(_Model):
     type: Literal["box"]
     center: Point
     size: tuple[PositiveFloat, PositiveFloat]
-    angle: float = 0.0
+    angle: Finite = 0.0
 
 
 class CubesObstacle(_Model):
@@ -134,7 +135,7 @@ class CubesObstacle(_Model):
     nx: Annotated[int, Field(ge=1)]
     ny: Annotated[int, Field(ge=1)]
     side: PositiveFloat = 0.03
-    angle: float = 0.0
+    angle: Finite = 0.0
 
 
 class PolylineObstacle(_Model):
@@ -200,8 +201,8 @@ class EnvelopSettings(_Model):
         "contact",
     )
     alpha_o: NonNegFloat = 100.0
-    Q_u: tuple[float, float, float, float] = (1.0, 0.1, 1.0, 0.1)
-    K_d: tuple[float, float] = (1.0, 1.0)
+    Q_u: tuple[PositiveFloat, PositiveFloat, PositiveFloat, PositiveFloat] = (1.0, 0.1, 1.0, 0.1)
+    K_d: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
     k_t: PositiveFloat = 1.0
     object_margin: NonNegFloat = Field(
         0.01, description="added to r_0 of (15): the soft constraint keeps this clearance, m"
@@ -218,8 +219,8 @@ class TransportSettings(_Model):
     alpha_u: NonNegFloat = 1.0
     alpha_d: NonNegFloat = 10.0
     alpha_o: NonNegFloat = 100.0
-    Q_u: tuple[float, float, float, float] = (1.0, 0.1, 1.0, 0.1)
-    K_d: tuple[float, float] = (1.0, 1.0)
+    Q_u: tuple[PositiveFloat, PositiveFloat, PositiveFloat, PositiveFloat] = (1.0, 0.1, 1.0, 0.1)
+    K_d: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
     safe_margin: PositiveFloat = Field(0.10, description="d_min of eq. (24), m; larger than in (20)")
 
 
@@ -260,6 +261,11 @@ class Controller(_Model):
         lo, hi = self.robot_distance
         if lo >= hi:
             raise ValueError(f"robot_distance {list(self.robot_distance)}: minimum must be below maximum")
+        if lo + 2 * self.distance_margin >= hi:
+            raise ValueError(
+                f"distance_margin {self.distance_margin} leaves no robot distance: the MPC "
+                f"would need {lo + self.distance_margin:.3f} <= d <= {hi - self.distance_margin:.3f}"
+            )
         if self.control_steps > self.horizon:
             raise ValueError(
                 f"control_steps {self.control_steps} must not exceed horizon {self.horizon}"
@@ -368,6 +374,10 @@ def check_geometry(sc: Scenario) -> list[str]:
             f"below tube.length {sc.tube.length} m, or the robots would stretch the tube"
         )
 
+    g = sc.controller.wall_margin
+    if 2 * g >= min(arena.xmax, arena.ymax):
+        problems.append(f"controller.wall_margin = {g}: leaves no room inside the arena")
+
     # Receptacle.
     rz = sc.receptacle.rect
     if not (arena.contains(rz.corners()).all()):
@@ -417,6 +427,11 @@ def check_geometry(sc: Scenario) -> list[str]:
         line = np.vstack([chi[0], q, chi[1]])
         half = sc.tube.outer_diameter / 2
         bodies["tube"] = [_segment_poly(a, b, half) for a, b in zip(line[:-1], line[1:], strict=True)]
+        if not arena.contains(line, margin=half).all():
+            problems.append(
+                "robots.initial: the tube's starting arc, which bulges to the left of robot 1 "
+                "-> robot 2, leaves the arena: move the robots away from the wall behind them"
+            )
     names = list(bodies)
     for a_i, a in enumerate(names):
         for b in names[a_i + 1 :]:
@@ -503,6 +518,8 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str], source: str 
         if "=" not in item:
             raise ScenarioError([f"{item!r}: expected key=value"], source)
         key, raw = item.split("=", 1)
+        if not key.strip():
+            raise ScenarioError([f"{item!r}: the key before '=' is empty"], source)
         parts = key.strip().split(".")
         node: Any = out
         for part in parts[:-1]:
@@ -513,7 +530,10 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str], source: str 
             else:
                 raise ScenarioError([f"{key}: no such key"], source)
         last = parts[-1]
-        value = yaml.safe_load(raw)
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            raise ScenarioError([f"{key} = {raw!r}: not valid YAML"], source) from None
         if isinstance(node, list) and last.isdigit() and int(last) < len(node):
             node[int(last)] = value
         elif isinstance(node, dict):

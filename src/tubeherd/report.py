@@ -48,10 +48,10 @@ def _series(steps: list[dict[str, Any]], key: str) -> np.ndarray:
 def make_figures(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     """Write the run's figures into ``out_dir`` from the log at ``log_path``."""
     header, steps, end = read_log(log_path)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     if not steps:
         raise ValueError(f"{log_path}: the log has no step records")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
     obs = observations(header, steps)
     r_e = header["robot_radius"]
     name = header["scenario"]["name"]

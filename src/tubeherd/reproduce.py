@@ -83,9 +83,12 @@ def _run_job(job: Job) -> dict[str, Any]:
 
 
 def _table1_success(s: dict[str, Any]) -> bool:
-    """Enveloping completed without touching the obstacle."""
-    clear = s["clearance"]["min_obstacle_m"]
-    return s["outcome"] == "enveloped" and clear is not None and clear > 0
+    """Enveloping completed without touching the obstacle (a summary)."""
+    return _passed(s["outcome"], s["clearance"]["min_obstacle_m"])
+
+
+def _passed(outcome: str, min_obstacle_m: float | None) -> bool:
+    return outcome == "enveloped" and min_obstacle_m is not None and min_obstacle_m > 0
 
 
 def jobs_for(out: Path, runs: int) -> list[Job]:
@@ -262,11 +265,10 @@ def render(d: dict[str, Any], out: Path) -> str:
                 lines.append(f"| {size} | {method} | {seed} | {r['outcome']} | {_f(r['envelop_s'], 1)} | "
                              f"{_f(r['min_obstacle_m'])} | {_f(rd['min'])}-{_f(rd['max'])} |")
     apf_fail = [(size, seed, r) for size, m in d["table1_runs"].items()
-                for seed, r in enumerate(m["apf"]) if not (r["outcome"] == "enveloped"
-                                                           and (r["min_obstacle_m"] or 0) > 0)]
+                for seed, r in enumerate(m["apf"]) if not _passed(r["outcome"], r["min_obstacle_m"])]
     mm_fail = [(size, seed, r) for size, m in d["table1_runs"].items()
-               for seed, r in enumerate(m["maxmargin"]) if not (r["outcome"] == "enveloped"
-                                                                and (r["min_obstacle_m"] or 0) > 0)]
+               for seed, r in enumerate(m["maxmargin"])
+               if not _passed(r["outcome"], r["min_obstacle_m"])]
     lines += ["", "### Fig. 10: APF's failures", ""]
     if apf_fail:
         for size, seed, r in apf_fail:
@@ -303,7 +305,7 @@ def render(d: dict[str, Any], out: Path) -> str:
     for size, methods in d["table1_centred_runs"].items():
         for method, rows in methods.items():
             r = rows[0]
-            if not (r["outcome"] == "enveloped" and (r["min_obstacle_m"] or 0) > 0):
+            if not _passed(r["outcome"], r["min_obstacle_m"]):
                 rel = os.path.relpath(Path(r["out"]) / "snapshots.png", out)
                 lines += ["", f"{method}, {size} cubes, centred, seed 0: {r['outcome']}.", "",
                           f"![{method} {size} centred]({rel})"]

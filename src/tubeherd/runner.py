@@ -138,6 +138,8 @@ def read_log(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]], di
                 rec = json.loads(line)
             except json.JSONDecodeError:
                 break  # a torn last line of a killed run
+            if not isinstance(rec, dict):
+                break  # not a record of ours
             kind = rec.get("type")
             if kind == "header":
                 header = rec
@@ -172,15 +174,15 @@ def run_mission(
     """Run one mission in simulation; return its summary (see ``shared/DESIGN.md``)."""
     wall0 = time.perf_counter()
     sim = scenario.simulation
+    world = World(scenario)
+    obs = world.reset(seed)  # may raise SimulationDiverged before anything is written
+    envelop = EnvelopingController(scenario)
+    transport = TransportController(scenario)
+    sup = Supervisor(until=until, whole_object=sim.delivered_when == "object_inside")
     log = None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         log = RunLog(out_dir / LOG_NAME)
-    world = World(scenario)
-    envelop = EnvelopingController(scenario)
-    transport = TransportController(scenario)
-    sup = Supervisor(until=until, whole_object=sim.delivered_when == "object_inside")
-    obs = world.reset(seed)
     if log:
         log.write({
             "type": "header", "version": __version__, "scenario": scenario.model_dump(mode="json"),
@@ -199,9 +201,10 @@ def run_mission(
     try:
         while True:
             truth = world.truth()
+            enveloped = False
             if sup.stage == "envelop":
                 env_errors = envelop.errors(obs)
-            enveloped = sup.stage == "envelop" and envelop.done(obs)
+                enveloped = envelop.done(*env_errors)
             stage_before = sup.stage
             stage = sup.update(obs, enveloped)
             if stage != stage_before and stage == "transport":
@@ -346,6 +349,7 @@ def _summary(sc: Scenario, path, seed, outcome, reason, sup, stage_time, obs, p_
             "failures": stats.failures,
             "fallbacks": stats.fallbacks,
             "suboptimal": stats.suboptimal,
+            "retries": stats.retries,
             "retries_ok": stats.retries_ok,
             "plan_fallbacks": stats.plan_fallbacks,
             "safe_stops": stats.safe_stops,

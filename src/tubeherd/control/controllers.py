@@ -43,11 +43,17 @@ from tubeherd.types import Observation, Rect
 
 @dataclass
 class SolverStats:
-    """Counts and times of the solves of one controller."""
+    """Counts and times of the solves of one controller over a run.
+
+    ``n_solves`` counts every solver call (retries included); ``failures`` the first
+    solves of a period that did not converge, each then handled by exactly one of
+    ``suboptimal``, ``plan_fallbacks``, a retry (``retries``; ``retries_ok`` of them
+    usable) or, when the retry failed too, ``safe_stops``."""
 
     n_solves: int = 0
     failures: int = 0
     suboptimal: int = 0
+    retries: int = 0
     retries_ok: int = 0
     plan_fallbacks: int = 0
     safe_stops: int = 0
@@ -63,6 +69,7 @@ class SolverStats:
             self.n_solves + other.n_solves,
             self.failures + other.failures,
             self.suboptimal + other.suboptimal,
+            self.retries + other.retries,
             self.retries_ok + other.retries_ok,
             self.plan_fallbacks + other.plan_fallbacks,
             self.safe_stops + other.safe_stops,
@@ -184,9 +191,11 @@ class _MPCController:
         self._prev_points: np.ndarray | None = None
 
     def reset(self) -> None:
+        """Forget the estimate and the plan (a new stage); the solver statistics stay, so
+        that they cover the whole run."""
         self.estimator.reset()
-        self.stats = SolverStats()
         self._plan, self._plan_index, self._prev, self._prev_points = None, 0, None, None
+        self.last = None
 
     def _learn(self, obs: Observation, points: np.ndarray) -> None:
         """Feed the estimator with the motion since the previous observation."""
@@ -209,6 +218,7 @@ class _MPCController:
             return None, "plan"
         retry = solve(self._retry_weights())
         self._count(retry)
+        self.stats.retries += 1
         if retry.success or _usable(retry):
             self.stats.retries_ok += 1
             return retry, "retry"
@@ -258,10 +268,10 @@ class EnvelopingController(_MPCController):
         dist = float(np.linalg.norm(virtual_center(obs.chi, q) - p_t))
         return dist, relative_orientation(p_t, obs.chi, q, use_eq10=True)
 
-    def done(self, obs: Observation) -> bool:
-        """Enveloping is complete: ||p_v - p_t|| and theta within their thresholds."""
-        dist, theta = self.errors(obs)
-        return dist <= self.settings.done_distance and theta <= self.settings.done_theta
+    def done(self, distance: float, theta: float) -> bool:
+        """Enveloping is complete: ||p_v - p_t|| and theta (from :meth:`errors`) within
+        their thresholds."""
+        return distance <= self.settings.done_distance and theta <= self.settings.done_theta
 
     def _retry_weights(self) -> dict[str, float]:
         s = self.settings
@@ -274,7 +284,7 @@ class EnvelopingController(_MPCController):
         if self._plan is not None and self._plan_index < len(self._plan.markers):
             predicted = self._plan.markers[self._plan_index]
         q = fill_markers(obs.markers, obs.chi, predicted)
-        self._learn(obs, np.where(np.isfinite(obs.markers), obs.markers, np.nan).reshape(-1))
+        self._learn(obs, obs.markers.reshape(-1))
         p_t, r_t = object_circle(obs)
         chi = obs.chi
         p_v = virtual_center(chi, q)

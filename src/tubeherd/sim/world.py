@@ -184,7 +184,7 @@ class World:
             x, y, th = self._object_pose(body)
             objects.append(_transform(self._outline_local[k], x, y, th))
         if noise > 0:
-            robots = robots + np.r_[self._rng.normal(0, noise, 2), 0.0] * np.array([[1, 1, 0]])
+            robots[:, :2] += self._rng.normal(0, noise, (2, 2))
             markers = markers + self._rng.normal(0, noise, markers.shape)
             objects = [o + self._rng.normal(0, noise, o.shape) for o in objects]
         return Observation(
