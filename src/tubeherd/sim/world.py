@@ -108,7 +108,7 @@ class World:
         ]
 
         # Geom categories for contact bookkeeping, from the names mjcf gives them.
-        self._geom_code = np.zeros(m.ngeom, dtype=int)
+        self._geom_code = np.zeros(m.ngeom + 1, dtype=int)  # last entry: no geom (-1)
         for g in range(m.ngeom):
             name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
             kind = name.split("_")[0].rstrip("12")
@@ -308,13 +308,17 @@ class World:
     def _record_contacts(self) -> None:
         """Flag the contact categories of PAIRS present now and track the deepest one."""
         c = self.data.contact
-        side = np.where(c.flex >= 0, _TUBE_CODE, self._geom_code[np.maximum(c.geom, 0)])
+        side = self._geom_code[c.geom]  # geom -1 (a flex side) reads the last entry, 0
+        side[c.flex >= 0] = _TUBE_CODE
         pair = _PAIR_CODE[side[:, 0], side[:, 1]]
-        hit = (pair >= 0) & (c.dist <= 0)
-        if np.any(hit):
-            for k in np.unique(pair[hit]):
-                self._contacts[PAIRS[k]] = True
-            self._penetration = max(self._penetration, float(-c.dist[hit].min()))
+        hit = pair >= 0
+        if hit.any():
+            dist = c.dist
+            hit &= dist <= 0
+            if hit.any():
+                for k in set(pair[hit].tolist()):
+                    self._contacts[PAIRS[k]] = True
+                self._penetration = max(self._penetration, float(-dist[hit].min()))
 
 
 # Contact categories as small integers, and the PAIRS index of each ordered pair.
