@@ -20,8 +20,16 @@ SHIPPED = sorted(SCENARIOS.rglob("*.yaml"))
 def test_the_paper_scenarios_are_all_shipped():
     names = {p.stem for p in (SCENARIOS / "paper").glob("*.yaml")}
     assert names == {
-        "fig8a", "fig8b", "fig8c", "fig9a", "fig9b", "fig9c", "fig9d",
-        "table1_2x4", "table1_1x4", "table1_1x2",
+        "fig8a",
+        "fig8b",
+        "fig8c",
+        "fig9a",
+        "fig9b",
+        "fig9c",
+        "fig9d",
+        "table1_2x4",
+        "table1_1x4",
+        "table1_1x2",
     }
 
 
@@ -58,24 +66,54 @@ BROKEN = [
     (("tube", "markers"), 4, ["tube.markers", "4", "odd"]),
     (("tube", "length"), 0.15, ["tube.length", "0.15", "longer than the initial robot distance"]),
     (("schema_version",), 7, ["schema_version", "7"]),
-    (("robots", "initial"), [[1.39, 0.2, 0.0], [1.19, 0.2, 0.0]], ["robots.initial[0]", "inside the arena"]),
-    (("robots", "initial"), [[0.70, 0.20, 0.0], [0.65, 0.20, 0.0]], ["robot distance", "0.050", "7e"]),
+    (
+        ("robots", "initial"),
+        [[1.39, 0.2, 0.0], [1.19, 0.2, 0.0]],
+        ["robots.initial[0]", "inside the arena"],
+    ),
+    (
+        ("robots", "initial"),
+        [[0.70, 0.20, 0.0], [0.65, 0.20, 0.0]],
+        ["robot distance", "0.050", "7e"],
+    ),
     (("receptacle", "center"), [1.35, 0.75], ["receptacle", "inside the arena"]),
     (("objects", 0, "pose"), [0.78, 0.24, 0.0], ["objects[0] and robots.initial[0] overlap"]),
-    (("objects", 0, "vertices"), [[0, 0], [0.1, 0.1], [0.1, 0], [0, 0.1]], ["objects[0].vertices", "simple"]),
-    (("objects", 0, "vertices"), [[-0.06, -0.06], [0.06, -0.06], [0.06, 0.06], [-0.06, 0.06]],
-     ["size limit (4)", "0.085", "by 0.031"]),
-    (("obstacles",), [{"type": "box", "center": [0.70, 0.45], "size": [0.1, 0.1]}], ["obstacles[0]", "overlap"]),
-    (("obstacles",), [{"type": "cubes", "center": [0.3, 0.3], "nx": 0, "ny": 2}], ["obstacles.0", "nx"]),
+    (
+        ("objects", 0, "vertices"),
+        [[0, 0], [0.1, 0.1], [0.1, 0], [0, 0.1]],
+        ["objects[0].vertices", "simple"],
+    ),
+    (
+        ("objects", 0, "vertices"),
+        [[-0.06, -0.06], [0.06, -0.06], [0.06, 0.06], [-0.06, 0.06]],
+        ["size limit (4)", "0.085", "by 0.031"],
+    ),
+    (
+        ("obstacles",),
+        [{"type": "box", "center": [0.70, 0.45], "size": [0.1, 0.1]}],
+        ["obstacles[0]", "overlap"],
+    ),
+    (
+        ("obstacles",),
+        [{"type": "cubes", "center": [0.3, 0.3], "nx": 0, "ny": 2}],
+        ["obstacles.0", "nx"],
+    ),
     (("obstacles",), [{"type": "wall", "center": [0.3, 0.3]}], ["obstacles.0", "wall"]),
     (("simulation", "control_period"), 0.151, ["control_period", "whole number of timesteps"]),
-    (("controller", "robot_distance"), [0.2, 0.1], ["robot_distance", "minimum must be below maximum"]),
+    (
+        ("controller", "robot_distance"),
+        [0.2, 0.1],
+        ["robot_distance", "minimum must be below maximum"],
+    ),
     (("controller", "solver"), "cplex", ["controller.solver", "cplex"]),
     (("controller", "distance_margin"), 0.08, ["distance_margin 0.08", "leaves no robot distance"]),
     (("controller", "envelop", "K_d"), [-1.0, 1.0], ["controller.envelop.K_d.0", "greater than 0"]),
     (("simulation", "time_limit"), float("inf"), ["simulation.time_limit", "finite"]),
-    (("robots", "initial"), [[0.80, 0.05, 1.5708], [0.60, 0.05, 1.5708]],
-     ["tube's starting arc", "leaves the arena"]),
+    (
+        ("robots", "initial"),
+        [[0.80, 0.05, 1.5708], [0.60, 0.05, 1.5708]],
+        ["tube's starting arc", "leaves the arena"],
+    ),
 ]
 
 

@@ -44,7 +44,9 @@ def test_supervisor_goes_from_enveloping_to_transport_to_delivered():
     assert sup.update(_obs(inside_loop, 1.15), enveloped=False) == "transport"
     assert sup.update(_obs(RECEPTACLE.center, 9.0), enveloped=False) == "delivered"
     assert [(tr.source, tr.target) for tr in sup.transitions] == [
-        ("envelop", "transport"), ("transport", "delivered")]
+        ("envelop", "transport"),
+        ("transport", "delivered"),
+    ]
     assert sup.transitions[0].t == 1.0 and "threshold" in sup.transitions[0].reason
     assert "receptacle" in sup.transitions[1].reason
 
@@ -178,8 +180,9 @@ def test_solver_failures_never_crash_a_run(base):
     assert s["outcome"] == "timeout"
     # Every first solve failed, and each failure was handled exactly once.
     assert sol["failures"] == sol["n_solves"] - sol["retries"] > 0
-    assert sol["failures"] == (sol["suboptimal"] + sol["plan_fallbacks"] + sol["retries_ok"]
-                               + sol["safe_stops"])
+    assert sol["failures"] == (
+        sol["suboptimal"] + sol["plan_fallbacks"] + sol["retries_ok"] + sol["safe_stops"]
+    )
 
 
 def test_run_exit_status(tmp_path, base, capsys):

@@ -125,8 +125,9 @@ def test_enveloping_solution_satisfies_constraints_and_approaches(
     assert fd(CTRL.horizon) < 0.5 * fd(0)
     # the steer term turned the open side toward the object
     M = (M_MARKERS - 1) // 2
-    F_theta_end = float(costs.F_theta(res.robots[-1, 0, :2], res.robots[-1, 1, :2],
-                                      res.markers[-1, M], p_t))
+    F_theta_end = float(
+        costs.F_theta(res.robots[-1, 0, :2], res.robots[-1, 1, :2], res.markers[-1, M], p_t)
+    )
     assert F_theta_end < -0.95
     # the reported terms add up to the objective
     weighted = sum(v for k, v in res.costs.items() if k.startswith("weighted_"))
@@ -136,8 +137,9 @@ def test_enveloping_solution_satisfies_constraints_and_approaches(
 def test_fatrop_and_ipopt_reach_the_same_objective(env_solutions):
     f_fat, f_ip = env_solutions["fatrop"].objective, env_solutions["ipopt"].objective
     assert f_fat == pytest.approx(f_ip, rel=1e-3)
-    np.testing.assert_allclose(env_solutions["fatrop"].inputs, env_solutions["ipopt"].inputs,
-                               atol=1e-3)
+    np.testing.assert_allclose(
+        env_solutions["fatrop"].inputs, env_solutions["ipopt"].inputs, atol=1e-3
+    )
 
 
 def test_weights_are_parameters(env_problems):
@@ -168,8 +170,9 @@ def test_obstacle_hyperplane_keeps_the_system_on_its_side(env_problems, env_solu
     assert d_all(free).min() < 0  # without the obstacle term the system would cross H_-
     a_theta = steer_weight(robots, q, J, p_t)
     for P in env_problems.values():
-        res = P.solve(robots, q, J, p_t, r_t, obstacles=[(w, b)], alpha_theta=a_theta,
-                      steer_active=True)
+        res = P.solve(
+            robots, q, J, p_t, r_t, obstacles=[(w, b)], alpha_theta=a_theta, steer_active=True
+        )
         assert res.success, res.status
         assert d_all(res).min() >= 0.0
         assert res.costs["F_o"] > 0.0
@@ -201,14 +204,21 @@ def test_warm_start_guess_is_the_shifted_solution(env_problems, env_solutions):
 
 
 def test_apf_baseline_solves_and_repels():
-    P = EnvelopingProblem(CTRL.model_copy(update={"avoidance": "apf"}), ROBOTS, ARENA, M_MARKERS,
-                          n_obstacles=1, solver="fatrop")
+    P = EnvelopingProblem(
+        CTRL.model_copy(update={"avoidance": "apf"}),
+        ROBOTS,
+        ARENA,
+        M_MARKERS,
+        n_obstacles=1,
+        solver="fatrop",
+    )
     robots, q, J, p_t, r_t = paper_start()
     pts = np.vstack([robots[0, :2], q, robots[1, :2]])
     closest = pts + np.array([0.06, 0.0])  # an obstacle 6 cm to the right of every point
     a_theta = steer_weight(robots, q, J, p_t)
-    res = P.solve(robots, q, J, p_t, r_t, obstacles=[closest], alpha_theta=a_theta,
-                  steer_active=True)
+    res = P.solve(
+        robots, q, J, p_t, r_t, obstacles=[closest], alpha_theta=a_theta, steer_active=True
+    )
     assert res.success, res.status
     check_common_constraints(res, P)
     assert res.costs["F_o"] >= 0.0

@@ -200,15 +200,18 @@ def test_snapshot_figure_counts_robot_pairs(tmp_path) -> None:
 
 
 def test_scene_png(tmp_path) -> None:
-    out = plots.scene_png(make_obs(), tmp_path / "sub" / "scene.png", robot_radius=R_E,
-                          title="scene")
+    out = plots.scene_png(
+        make_obs(), tmp_path / "sub" / "scene.png", robot_radius=R_E, title="scene"
+    )
     assert out == tmp_path / "sub" / "scene.png"
     with Image.open(out) as im:
         assert im.format == "PNG" and im.size[0] == round(6.4 * 120)
         rgb = np.asarray(im.convert("RGB"), dtype=float) / 255.0
     # Some orange (object), red (markers) and blue (receptacle) pixels exist.
-    assert np.sum((rgb[..., 0] > 0.85) & (np.abs(rgb[..., 1] - 0.56) < 0.08)
-                  & (rgb[..., 2] < 0.3)) > 200
+    assert (
+        np.sum((rgb[..., 0] > 0.85) & (np.abs(rgb[..., 1] - 0.56) < 0.08) & (rgb[..., 2] < 0.3))
+        > 200
+    )
     assert np.sum((rgb[..., 0] > 0.8) & (rgb[..., 1] < 0.2) & (rgb[..., 2] < 0.2)) > 10
     assert np.sum((rgb[..., 2] > rgb[..., 0] + 0.15) & (rgb[..., 2] > 0.8)) > 5000
 
@@ -232,8 +235,9 @@ def test_animate_frames_and_size(tmp_path) -> None:
     assert -0.3 * 433 / (1.4 * 1.04) == pytest.approx(dx, abs=3)
 
     # Fewer observations than max_frames: one frame each; other size and fps.
-    out = plots.animate(run(4), tmp_path / "b.gif", robot_radius=R_E, fps=5, trail=False,
-                        width_in=4.0, dpi=80)
+    out = plots.animate(
+        run(4), tmp_path / "b.gif", robot_radius=R_E, fps=5, trail=False, width_in=4.0, dpi=80
+    )
     with Image.open(out) as im:
         assert im.n_frames == 4 and im.size[0] == 320
         assert im.info["duration"] == 200
@@ -245,8 +249,12 @@ def test_animate_time_stamp_and_trail(tmp_path) -> None:
     class Spy(plots._PaletteGifWriter):
         def grab_frame(self, **kwargs):
             ax = self.fig.axes[0]
-            frames.append((gid_artists(ax, "clock")[0].get_text(),
-                           len(gid_artists(ax, "trail")[0].get_xdata())))
+            frames.append(
+                (
+                    gid_artists(ax, "clock")[0].get_text(),
+                    len(gid_artists(ax, "trail")[0].get_xdata()),
+                )
+            )
             super().grab_frame(**kwargs)
 
     original = plots._PaletteGifWriter
@@ -271,8 +279,9 @@ def test_timeseries_figure(tmp_path) -> None:
         "object prediction error (m)": np.c_[err - 0.02, 0.01 - err],
     }
     path = tmp_path / "ts.png"
-    fig = plots.timeseries_figure(t, series, bands={"tube prediction error (m)": (0.0, 0.06)},
-                                  path=path)
+    fig = plots.timeseries_figure(
+        t, series, bands={"tube prediction error (m)": (0.0, 0.06)}, path=path
+    )
     axes = fig.axes
     assert len(axes) == 4
     assert [ax.get_title(loc="left") for ax in axes] == list(series)
@@ -304,5 +313,3 @@ def test_gid_lines_are_line2d() -> None:
     for gid in ("tube", "markers", "heading1", "heading2", "p_t"):
         (a,) = gid_artists(ax, gid)
         assert isinstance(a, Line2D)
-
-

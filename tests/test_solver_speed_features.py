@@ -18,9 +18,11 @@ def recorded():
 
 
 def _pick(recorded, kind, with_obstacles=True):
-    return next(p for p in recorded
-                if p.kind == kind and bool(p.args["obstacles"]) == with_obstacles
-                and p.recorded["success"])
+    return next(
+        p
+        for p in recorded
+        if p.kind == kind and bool(p.args["obstacles"]) == with_obstacles and p.recorded["success"]
+    )
 
 
 def test_fixture_has_both_kinds_obstacles_and_warm_starts(recorded, tmp_path):

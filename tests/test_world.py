@@ -156,8 +156,10 @@ def test_a_robot_follows_the_unicycle_model(base):
     for i in range(2):
         x, y, th = p0[i]
         exact = np.array(
-            [x + v / w * (math.sin(th + w * t) - math.sin(th)),
-             y - v / w * (math.cos(th + w * t) - math.cos(th))]
+            [
+                x + v / w * (math.sin(th + w * t) - math.sin(th)),
+                y - v / w * (math.cos(th + w * t) - math.cos(th)),
+            ]
         )
         # A few mm of lag from the actuators' spin-up over a 15 cm path.
         assert np.linalg.norm(obs.robots[i, :2] - exact) < 5e-3
@@ -220,4 +222,3 @@ def test_observation_noise_is_independent_per_robot_and_marker(base):
     # Each coordinate of each robot has its own N(0, 0.01 m) noise; headings none.
     assert np.allclose(errs.std(axis=0), 0.01, rtol=0.15)
     assert abs(np.corrcoef(errs[:, 0, 0], errs[:, 1, 0])[0, 1]) < 0.15
-

@@ -44,7 +44,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
             status = 2
             continue
         if not args.quiet:
-            print(f"{path}: ok ({sc.name}: {len(sc.objects)} object(s), {len(sc.obstacles)} obstacle(s))")
+            print(
+                f"{path}: ok ({sc.name}: {len(sc.objects)} object(s), {len(sc.obstacles)} obstacle(s))"
+            )
     return status
 
 
@@ -92,10 +94,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """Run the default mission (``scenarios/demo.yaml``) and say where its outputs are;
     with ``--scripted``, drive the world open-loop instead (no controller)."""
     if not args.scripted:
-        return cmd_run(argparse.Namespace(
-            scenario=args.scenario, out=args.out, seed=args.seed, avoidance=None, solver=None,
-            until="delivered", no_figures=False, quiet=False, set=args.set,
-        ))
+        return cmd_run(
+            argparse.Namespace(
+                scenario=args.scenario,
+                out=args.out,
+                seed=args.seed,
+                avoidance=None,
+                solver=None,
+                until="delivered",
+                no_figures=False,
+                quiet=False,
+                set=args.set,
+            )
+        )
     return _scripted_demo(args)
 
 
@@ -121,9 +132,15 @@ def _scripted_demo(args: argparse.Namespace) -> int:
         wall = time.perf_counter() - t0
         tr = world.truth()
     out.mkdir(parents=True, exist_ok=True)
-    scene_png(frames[0], out / "scene.png", robot_radius=sc.robots.radius, title=f"{sc.name}: start")
-    snapshot_figure(frames, robot_radius=sc.robots.radius, title=f"{sc.name}: scripted drive",
-                    path=out / "snapshots.png")
+    scene_png(
+        frames[0], out / "scene.png", robot_radius=sc.robots.radius, title=f"{sc.name}: start"
+    )
+    snapshot_figure(
+        frames,
+        robot_radius=sc.robots.radius,
+        title=f"{sc.name}: scripted drive",
+        path=out / "snapshots.png",
+    )
     animate(frames, out / "drive.gif", robot_radius=sc.robots.radius)
     x, y, _ = tr.object_poses[0]
     print(
@@ -155,8 +172,14 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = _run_dir(args.out, sc.name)
     until = "envelop" if args.until == "envelop" else "delivered"
     with _progress(args.quiet, sc.simulation.time_limit) as progress:
-        result = run_mission(sc, seed=args.seed, out_dir=out, until=until, progress=progress,
-                             scenario_path=str(args.scenario))
+        result = run_mission(
+            sc,
+            seed=args.seed,
+            out_dir=out,
+            until=until,
+            progress=progress,
+            scenario_path=str(args.scenario),
+        )
     s = result.summary
     figures = [] if args.no_figures else make_figures(out / LOG_NAME, out)
     if not args.quiet:
@@ -196,9 +219,13 @@ class _progress:
             return None
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-        self._p = Progress(TextColumn("{task.description:>10}"), BarColumn(),
-                           TextColumn("{task.completed:6.1f} / {task.total:.0f} s simulated"),
-                           TimeElapsedColumn(), transient=True)
+        self._p = Progress(
+            TextColumn("{task.description:>10}"),
+            BarColumn(),
+            TextColumn("{task.completed:6.1f} / {task.total:.0f} s simulated"),
+            TimeElapsedColumn(),
+            transient=True,
+        )
         self._p.start()
         self._task = self._p.add_task("envelop", total=self.total)
         return lambda stage, t: self._p.update(self._task, completed=t, description=stage)
@@ -209,22 +236,28 @@ class _progress:
 
 
 def _print_summary(s: dict) -> None:
-    t, sol, pe = s["times"], s["solver"], s["prediction_error"]
+    t, sol = s["times"], s["solver"]
     print(f"{s['scenario']}: {s['outcome']} ({s['reason']})")
-    print(f"  times: envelop {t['envelop_s']:.1f} s, transport {t['transport_s']:.1f} s, "
-          f"total {t['total_s']:.1f} s simulated in {t['wall_s']:.1f} s")
+    print(
+        f"  times: envelop {t['envelop_s']:.1f} s, transport {t['transport_s']:.1f} s, "
+        f"total {t['total_s']:.1f} s simulated in {t['wall_s']:.1f} s"
+    )
     e = s["envelop"]
     if e["final_distance_m"] is not None:
-        print(f"  enveloping: ||p_v - p_t|| {e['final_distance_m']:.3f} m, theta "
-              f"{e['final_theta_rad']:.3f} rad, min object clearance "
-              f"{e['min_object_clearance_m']:.3f} m")
+        print(
+            f"  enveloping: ||p_v - p_t|| {e['final_distance_m']:.3f} m, theta "
+            f"{e['final_theta_rad']:.3f} rad, min object clearance "
+            f"{e['min_object_clearance_m']:.3f} m"
+        )
     c = s["clearance"]
     fmt = lambda v: "none near" if v is None or v == float("inf") else f"{v:.3f} m"  # noqa: E731
     print(f"  clearance: obstacles {fmt(c['min_obstacle_m'])}, walls {fmt(c['min_wall_m'])}")
     if sol["n_solves"]:
-        print(f"  solver: {sol['n_solves']} solves, median {sol['median_ms']:.1f} ms, "
-              f"p95 {sol['p95_ms']:.1f} ms, max {sol['max_ms']:.1f} ms, "
-              f"{sol['failures']} failures, {sol['fallbacks']} fallbacks")
+        print(
+            f"  solver: {sol['n_solves']} solves, median {sol['median_ms']:.1f} ms, "
+            f"p95 {sol['p95_ms']:.1f} ms, max {sol['max_ms']:.1f} ms, "
+            f"{sol['failures']} failures, {sol['fallbacks']} fallbacks"
+        )
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
@@ -250,7 +283,9 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
 
     data = reproduce(out, runs=args.runs, jobs=args.jobs, progress=progress)
     for size, row in data["table1"].items():
-        print(f"Table I {size}: max-margin {row['maxmargin']}/{row['runs']}, APF {row['apf']}/{row['runs']}")
+        print(
+            f"Table I {size}: max-margin {row['maxmargin']}/{row['runs']}, APF {row['apf']}/{row['runs']}"
+        )
     print(f"wrote {out / 'report.md'}")
     print(f"wrote {out / 'results.json'}")
     return 0
@@ -278,10 +313,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     def overrides(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--set", action="append", metavar="KEY=VALUE",
-                       help="override a scenario key, e.g. controller.horizon=20 (repeatable)")
+        q.add_argument(
+            "--set",
+            action="append",
+            metavar="KEY=VALUE",
+            help="override a scenario key, e.g. controller.horizon=20 (repeatable)",
+        )
 
-    q = sub.add_parser("validate", help="check scenario files (exit 0, or 2 with one line a problem)")
+    q = sub.add_parser(
+        "validate", help="check scenario files (exit 0, or 2 with one line a problem)"
+    )
     q.add_argument("files", nargs="+", metavar="FILE")
     q.add_argument("--quiet", action="store_true")
     overrides(q)
@@ -298,8 +339,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
     q.add_argument("--out", default="out/demo")
     q.add_argument("--seed", type=int, default=0)
-    q.add_argument("--scripted", action="store_true",
-                   help="drive the world open-loop (no controller): scene, snapshots, GIF")
+    q.add_argument(
+        "--scripted",
+        action="store_true",
+        help="drive the world open-loop (no controller): scene, snapshots, GIF",
+    )
     overrides(q)
     q.set_defaults(func=cmd_demo)
 
@@ -309,8 +353,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--avoidance", choices=["maxmargin", "apf"])
     q.add_argument("--solver", choices=["fatrop", "ipopt"])
-    q.add_argument("--until", choices=["envelop", "delivered"], default="delivered",
-                   help="stop after the enveloping, or run the whole mission (default)")
+    q.add_argument(
+        "--until",
+        choices=["envelop", "delivered"],
+        default="delivered",
+        help="stop after the enveloping, or run the whole mission (default)",
+    )
     q.add_argument("--no-figures", action="store_true", help="write the log and summary only")
     q.add_argument("--quiet", action="store_true", help="no progress bar, no report")
     overrides(q)
@@ -324,8 +372,12 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("reproduce", help="rerun the paper's experiments: report.md, results.json")
     q.add_argument("--out", default="out/reproduce")
     q.add_argument("--runs", type=int, default=3, help="seeds per Table I cell (default 3)")
-    q.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)),
-                   help="parallel processes (default: up to 2)")
+    q.add_argument(
+        "--jobs",
+        type=int,
+        default=max(1, min(2, os.cpu_count() or 1)),
+        help="parallel processes (default: up to 2)",
+    )
     q.set_defaults(func=cmd_reproduce)
 
     q = sub.add_parser("bench", help="benchmarks that print figures")

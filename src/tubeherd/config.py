@@ -80,7 +80,9 @@ class Tube(_Model):
     mass: PositiveFloat = 0.006
     damping: NonNegFloat = Field(0.02, description="Rayleigh damping of the rod, s")
     friction: NonNegFloat = 0.2
-    segments: Annotated[int, Field(ge=4, le=60)] = Field(12, description="rod elements (2.5 cm at the default length)")
+    segments: Annotated[int, Field(ge=4, le=60)] = Field(
+        12, description="rod elements (2.5 cm at the default length)"
+    )
     markers: Annotated[int, Field(ge=1, le=31)] = Field(3, description="feature points m (odd)")
 
     @field_validator("markers")
@@ -163,10 +165,13 @@ class Simulation(_Model):
     timestep: Annotated[float, Field(gt=0, le=0.02)] = 0.005
     control_period: PositiveFloat = 0.15
     time_limit: PositiveFloat = 300.0
-    outline_spacing: PositiveFloat = Field(0.01, description="spacing of observed outline points, m")
+    outline_spacing: PositiveFloat = Field(
+        0.01, description="spacing of observed outline points, m"
+    )
     floor_friction: NonNegFloat = 0.01
     start_jitter: tuple[NonNegFloat, NonNegFloat] = Field(
-        (0.005, 0.02), description="uniform perturbation of the robots' start poses (m, rad), by seed"
+        (0.005, 0.02),
+        description="uniform perturbation of the robots' start poses (m, rad), by seed",
     )
     observation_noise: NonNegFloat = Field(0.0, description="std of the camera's position noise, m")
     delivered_when: Literal["center_inside", "object_inside"] = Field(
@@ -221,7 +226,9 @@ class TransportSettings(_Model):
     alpha_o: NonNegFloat = 100.0
     Q_u: tuple[PositiveFloat, PositiveFloat, PositiveFloat, PositiveFloat] = (1.0, 0.1, 1.0, 0.1)
     K_d: tuple[PositiveFloat, PositiveFloat] = (1.0, 1.0)
-    safe_margin: PositiveFloat = Field(0.10, description="d_min of eq. (24), m; larger than in (20)")
+    safe_margin: PositiveFloat = Field(
+        0.10, description="d_min of eq. (24), m; larger than in (20)"
+    )
 
 
 class EstimatorSettings(_Model):
@@ -260,7 +267,9 @@ class Controller(_Model):
     def _ranges(self) -> Controller:
         lo, hi = self.robot_distance
         if lo >= hi:
-            raise ValueError(f"robot_distance {list(self.robot_distance)}: minimum must be below maximum")
+            raise ValueError(
+                f"robot_distance {list(self.robot_distance)}: minimum must be below maximum"
+            )
         if lo + 2 * self.distance_margin >= hi:
             raise ValueError(
                 f"distance_margin {self.distance_margin} leaves no robot distance: the MPC "
@@ -307,7 +316,9 @@ def obstacle_pieces(ob: BoxObstacle | CubesObstacle | PolylineObstacle) -> list[
             continue
         # Extended by half the thickness at both ends so that corners close.
         pieces.append(
-            _rect_poly((a + b) / 2, (length + ob.thickness, ob.thickness), math.atan2(seg[1], seg[0]))
+            _rect_poly(
+                (a + b) / 2, (length + ob.thickness, ob.thickness), math.atan2(seg[1], seg[0])
+            )
         )
     return pieces
 
@@ -357,7 +368,9 @@ def check_geometry(sc: Scenario) -> list[str]:
             )
     d = float(np.linalg.norm(chi[0] - chi[1]))
     if d < 2 * r_e:
-        problems.append(f"robots.initial: the robots overlap (centre distance {d:.3f} m < {2 * r_e} m)")
+        problems.append(
+            f"robots.initial: the robots overlap (centre distance {d:.3f} m < {2 * r_e} m)"
+        )
     if not d_lo <= d <= d_hi:
         problems.append(
             f"robots.initial: initial robot distance {d:.3f} m is outside "
@@ -387,14 +400,18 @@ def check_geometry(sc: Scenario) -> list[str]:
         )
 
     # Objects: simple outline, inside the arena, within the size limit (4).
-    r_max, d_best = max_object_radius(sc.tube.length, sc.tube.markers, r_e, d_lo, min(d_hi, sc.tube.length))
+    r_max, d_best = max_object_radius(
+        sc.tube.length, sc.tube.markers, r_e, d_lo, min(d_hi, sc.tube.length)
+    )
     polys: dict[str, list[np.ndarray]] = {}
     outlines = []
     for k, obj in enumerate(sc.objects):
         key = f"objects[{k}]"
         verts = np.asarray(obj.vertices, dtype=float)
         if not simple_polygon(verts) or abs(polygon_area(verts)) < 1e-8:
-            problems.append(f"{key}.vertices: the outline must be a simple polygon of non-zero area")
+            problems.append(
+                f"{key}.vertices: the outline must be a simple polygon of non-zero area"
+            )
             continue
         poly = object_polygon(obj)
         outlines.append(poly)
@@ -426,7 +443,9 @@ def check_geometry(sc: Scenario) -> list[str]:
         q = arc_tube_markers(chi[0], chi[1], sc.tube.length, 41)
         line = np.vstack([chi[0], q, chi[1]])
         half = sc.tube.outer_diameter / 2
-        bodies["tube"] = [_segment_poly(a, b, half) for a, b in zip(line[:-1], line[1:], strict=True)]
+        bodies["tube"] = [
+            _segment_poly(a, b, half) for a, b in zip(line[:-1], line[1:], strict=True)
+        ]
         if not arena.contains(line, margin=half).all():
             problems.append(
                 "robots.initial: the tube's starting arc, which bulges to the left of robot 1 "
@@ -509,7 +528,9 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def apply_overrides(data: dict[str, Any], overrides: Sequence[str], source: str = "--set") -> dict[str, Any]:
+def apply_overrides(
+    data: dict[str, Any], overrides: Sequence[str], source: str = "--set"
+) -> dict[str, Any]:
     """Apply ``key.sub=value`` overrides (value parsed as YAML) to a scenario mapping."""
     import copy
 

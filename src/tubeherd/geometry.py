@@ -342,9 +342,10 @@ def _segments_intersect(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarr
         return True
 
     def on(p, q, r):  # r on segment pq, given collinear
-        return min(p[0], q[0]) - 1e-12 <= r[0] <= max(p[0], q[0]) + 1e-12 and min(
-            p[1], q[1]
-        ) - 1e-12 <= r[1] <= max(p[1], q[1]) + 1e-12
+        return (
+            min(p[0], q[0]) - 1e-12 <= r[0] <= max(p[0], q[0]) + 1e-12
+            and min(p[1], q[1]) - 1e-12 <= r[1] <= max(p[1], q[1]) + 1e-12
+        )
 
     return (
         (abs(d1) < 1e-15 and on(c, d, a))
@@ -371,9 +372,7 @@ def triangulate(poly: ArrayLike) -> list[tuple[int, int, int]]:
             if _cross(a, b, c) <= 1e-14:
                 continue  # reflex or degenerate corner: not an ear
             tri = np.array([a, b, c])
-            if any(
-                _point_in_triangle(p[j], tri) for j in idx if j not in (i0, i1, i2)
-            ):
+            if any(_point_in_triangle(p[j], tri) for j in idx if j not in (i0, i1, i2)):
                 continue
             tris.append((i0, i1, i2))
             del idx[k]
@@ -443,7 +442,9 @@ def polyline_polygon_distance(line: ArrayLike, poly: ArrayLike) -> float:
     qa, qb = Q, np.roll(Q, -1, axis=0)
     # Any polyline vertex inside the polygon?
     e = qb - qa
-    cross = e[None, :, 0] * (P[:, None, 1] - qa[None, :, 1]) - e[None, :, 1] * (P[:, None, 0] - qa[None, :, 0])
+    cross = e[None, :, 0] * (P[:, None, 1] - qa[None, :, 1]) - e[None, :, 1] * (
+        P[:, None, 0] - qa[None, :, 0]
+    )
     if np.any(np.all(cross >= 0, axis=1)):
         return 0.0
     d = _point_segment_distance(P, qa, qb).min()
@@ -452,11 +453,14 @@ def polyline_polygon_distance(line: ArrayLike, poly: ArrayLike) -> float:
         d = min(d, _point_segment_distance(Q, pa, pb).min())
         # Proper crossings of polyline segments with polygon edges.
         f = pb - pa
-        o1 = f[:, None, 0] * (qa[None, :, 1] - pa[:, None, 1]) - f[:, None, 1] * (qa[None, :, 0] - pa[:, None, 0])
-        o2 = f[:, None, 0] * (qb[None, :, 1] - pa[:, None, 1]) - f[:, None, 1] * (qb[None, :, 0] - pa[:, None, 0])
+        o1 = f[:, None, 0] * (qa[None, :, 1] - pa[:, None, 1]) - f[:, None, 1] * (
+            qa[None, :, 0] - pa[:, None, 0]
+        )
+        o2 = f[:, None, 0] * (qb[None, :, 1] - pa[:, None, 1]) - f[:, None, 1] * (
+            qb[None, :, 0] - pa[:, None, 0]
+        )
         o3 = cross[:-1]
         o4 = cross[1:]
         if np.any((o1 * o2 < 0) & (o3 * o4 < 0)):
             return 0.0
     return float(d)
-

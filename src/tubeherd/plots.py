@@ -161,8 +161,14 @@ def _points_per_metre(ax: Axes) -> float:
     return float(min(width_pt / abs(x1 - x0), height_pt / abs(y1 - y0)))
 
 
-def draw_static(ax: Axes, obs: Observation, *, style: str = "final", label: bool = True,
-                palette: Palette = _PALETTE) -> None:
+def draw_static(
+    ax: Axes,
+    obs: Observation,
+    *,
+    style: str = "final",
+    label: bool = True,
+    palette: Palette = _PALETTE,
+) -> None:
     """Draw what does not move: floor, walls, receptacle and obstacles.
 
     Also sets the limits to the arena, an equal aspect and the axis labels.
@@ -193,27 +199,51 @@ def draw_static(ax: Axes, obs: Observation, *, style: str = "final", label: bool
     ax.tick_params(labelsize=8, direction="out", length=3)
 
     rz = obs.receptacle
-    ax.add_patch(Rectangle(
-        (rz.xmin, rz.ymin), rz.xmax - rz.xmin, rz.ymax - rz.ymin,
-        facecolor=_lighter(palette.receptacle, 0.55 + 0.6 * fade * 0.5),
-        edgecolor=_lighter(palette.receptacle, fade), linewidth=1.5,
-        zorder=_Z_RECEPTACLE, gid="receptacle", label="receptacle",
-    ))
+    ax.add_patch(
+        Rectangle(
+            (rz.xmin, rz.ymin),
+            rz.xmax - rz.xmin,
+            rz.ymax - rz.ymin,
+            facecolor=_lighter(palette.receptacle, 0.55 + 0.6 * fade * 0.5),
+            edgecolor=_lighter(palette.receptacle, fade),
+            linewidth=1.5,
+            zorder=_Z_RECEPTACLE,
+            gid="receptacle",
+            label="receptacle",
+        )
+    )
     for pts in obs.obstacles:
         hull = convex_hull(_finite_rows(pts))
         if len(hull) == 0:
             continue
-        ax.add_patch(Polygon(
-            hull, closed=True, facecolor=_lighter(palette.obstacle, fade),
-            edgecolor=_lighter(_darker_hex(palette.obstacle), fade), linewidth=1.0,
-            joinstyle="miter", zorder=_Z_OBSTACLE, gid="obstacle", label="obstacle",
-        ))
+        ax.add_patch(
+            Polygon(
+                hull,
+                closed=True,
+                facecolor=_lighter(palette.obstacle, fade),
+                edgecolor=_lighter(_darker_hex(palette.obstacle), fade),
+                linewidth=1.0,
+                joinstyle="miter",
+                zorder=_Z_OBSTACLE,
+                gid="obstacle",
+                label="obstacle",
+            )
+        )
     a = obs.arena
-    ax.add_patch(Rectangle(
-        (a.xmin, a.ymin), a.xmax - a.xmin, a.ymax - a.ymin, fill=False,
-        edgecolor=_lighter(palette.walls, fade), linewidth=3.5, joinstyle="miter",
-        zorder=_Z_WALLS, gid="walls", label="walls",
-    ))
+    ax.add_patch(
+        Rectangle(
+            (a.xmin, a.ymin),
+            a.xmax - a.xmin,
+            a.ymax - a.ymin,
+            fill=False,
+            edgecolor=_lighter(palette.walls, fade),
+            linewidth=3.5,
+            joinstyle="miter",
+            zorder=_Z_WALLS,
+            gid="walls",
+            label="walls",
+        )
+    )
 
 
 def _darker_hex(color: str) -> str:
@@ -224,9 +254,18 @@ class _MovingArtists:
     """The artists of one state of the moving parts (robots, tube, objects),
     created once and updated in place (for animations)."""
 
-    def __init__(self, ax: Axes, obs: Observation, *, robot_radius: float,
-                 tube_width: float, style: str, show_mec: bool, label: bool,
-                 palette: Palette) -> None:
+    def __init__(
+        self,
+        ax: Axes,
+        obs: Observation,
+        *,
+        robot_radius: float,
+        tube_width: float,
+        style: str,
+        show_mec: bool,
+        label: bool,
+        palette: Palette,
+    ) -> None:
         ghost = _check_style(style)
         if not robot_radius > 0:
             raise ValueError(f"robot_radius must be positive, got {robot_radius}")
@@ -243,9 +282,15 @@ class _MovingArtists:
         self.objects: list[Polygon] = []
         for outline in obs.objects:
             poly = Polygon(
-                _outline_xy(outline), closed=True, facecolor=palette.obj,
-                edgecolor=edge_obj, linewidth=1.0 * lw_scale, alpha=0.3 if ghost else 0.95,
-                zorder=z, gid="object", label="object",
+                _outline_xy(outline),
+                closed=True,
+                facecolor=palette.obj,
+                edgecolor=edge_obj,
+                linewidth=1.0 * lw_scale,
+                alpha=0.3 if ghost else 0.95,
+                zorder=z,
+                gid="object",
+                label="object",
             )
             ax.add_patch(poly)
             self.objects.append(poly)
@@ -255,53 +300,115 @@ class _MovingArtists:
         self.p_t: Line2D | None = None
         if show_mec:
             c, r = _objects_circle(obs)
-            self.mec = Circle(c, r, fill=False, edgecolor=palette.mec, linestyle=(0, (4, 2)),
-                              linewidth=1.0 * lw_scale, alpha=alpha, zorder=z + 0.1, gid="mec",
-                              label="enclosing circle")
+            self.mec = Circle(
+                c,
+                r,
+                fill=False,
+                edgecolor=palette.mec,
+                linestyle=(0, (4, 2)),
+                linewidth=1.0 * lw_scale,
+                alpha=alpha,
+                zorder=z + 0.1,
+                gid="mec",
+                label="enclosing circle",
+            )
             ax.add_patch(self.mec)
-            (self.p_t,) = ax.plot([c[0]], [c[1]], marker="+", markersize=6, color=palette.mec,
-                                  linestyle="none", alpha=alpha, zorder=z + 0.1, gid="p_t")
+            (self.p_t,) = ax.plot(
+                [c[0]],
+                [c[1]],
+                marker="+",
+                markersize=6,
+                color=palette.mec,
+                linestyle="none",
+                alpha=alpha,
+                zorder=z + 0.1,
+                gid="p_t",
+            )
 
         # Tube: robot 1 -> markers -> robot 2.
         ppm = _points_per_metre(ax)
         tube_lw = max(2.2 * lw_scale, tube_width * ppm)
-        (self.tube,) = ax.plot(*_tube_xy(obs).T, color=palette.tube, linewidth=tube_lw,
-                               solid_capstyle="round", solid_joinstyle="round", alpha=alpha,
-                               zorder=z + 0.2, gid="tube", label="tube")
+        (self.tube,) = ax.plot(
+            *_tube_xy(obs).T,
+            color=palette.tube,
+            linewidth=tube_lw,
+            solid_capstyle="round",
+            solid_joinstyle="round",
+            alpha=alpha,
+            zorder=z + 0.2,
+            gid="tube",
+            label="tube",
+        )
         marker_size = max(3.5, min(7.0, 0.012 * ppm))
-        (self.markers,) = ax.plot(*_markers_xy(obs).T, linestyle="none", marker="o",
-                                  markersize=marker_size * (0.85 if ghost else 1.0),
-                                  markerfacecolor=palette.marker,
-                                  markeredgecolor=_darker(palette.marker, 0.55),
-                                  markeredgewidth=0.6, alpha=alpha, zorder=z + 0.3,
-                                  gid="markers", label="markers $q_j$")
+        (self.markers,) = ax.plot(
+            *_markers_xy(obs).T,
+            linestyle="none",
+            marker="o",
+            markersize=marker_size * (0.85 if ghost else 1.0),
+            markerfacecolor=palette.marker,
+            markeredgecolor=_darker(palette.marker, 0.55),
+            markeredgewidth=0.6,
+            alpha=alpha,
+            zorder=z + 0.3,
+            gid="markers",
+            label="markers $q_j$",
+        )
 
         # Robots: discs with a heading line (and their number on the final state).
         self.robots: list[Circle] = []
         self.headings: list[Line2D] = []
         self.numbers: list = []
         for i, color in enumerate((palette.robot1, palette.robot2)):
-            disc = Circle((0.0, 0.0), self.robot_radius, facecolor=color,
-                          edgecolor=_darker(color, 0.55), linewidth=1.0 * lw_scale,
-                          alpha=0.4 if ghost else 1.0, zorder=z + 0.4, gid=f"robot{i + 1}",
-                          label=f"robot {i + 1}")
+            disc = Circle(
+                (0.0, 0.0),
+                self.robot_radius,
+                facecolor=color,
+                edgecolor=_darker(color, 0.55),
+                linewidth=1.0 * lw_scale,
+                alpha=0.4 if ghost else 1.0,
+                zorder=z + 0.4,
+                gid=f"robot{i + 1}",
+                label=f"robot {i + 1}",
+            )
             ax.add_patch(disc)
-            (heading,) = ax.plot([], [], color="white" if not ghost else _darker(color, 0.6),
-                                 linewidth=1.6 * lw_scale, solid_capstyle="round",
-                                 alpha=alpha, zorder=z + 0.5, gid=f"heading{i + 1}")
+            (heading,) = ax.plot(
+                [],
+                [],
+                color="white" if not ghost else _darker(color, 0.6),
+                linewidth=1.6 * lw_scale,
+                solid_capstyle="round",
+                alpha=alpha,
+                zorder=z + 0.5,
+                gid=f"heading{i + 1}",
+            )
             self.robots.append(disc)
             self.headings.append(heading)
             if label and not ghost:
                 fontsize = max(5.0, min(8.0, 0.55 * self.robot_radius * ppm))
-                text = ax.text(0.0, 0.0, str(i + 1), color="white", fontsize=fontsize,
-                               fontweight="bold", ha="center", va="center",
-                               zorder=z + 0.6, gid=f"number{i + 1}")
+                text = ax.text(
+                    0.0,
+                    0.0,
+                    str(i + 1),
+                    color="white",
+                    fontsize=fontsize,
+                    fontweight="bold",
+                    ha="center",
+                    va="center",
+                    zorder=z + 0.6,
+                    gid=f"number{i + 1}",
+                )
                 self.numbers.append(text)
         self.update(obs)
 
     def artists(self) -> list:
-        out: list = [*self.objects, self.tube, self.markers, *self.robots, *self.headings,
-                     *self.numbers]
+        out: list = [
+            *self.objects,
+            self.tube,
+            self.markers,
+            *self.robots,
+            *self.headings,
+            *self.numbers,
+        ]
         if self.mec is not None:
             out += [self.mec, self.p_t]
         return out
@@ -369,10 +476,18 @@ def _objects_circle(obs: Observation) -> tuple[np.ndarray, float]:
     return enclosing_circle(pts)
 
 
-def draw_observation(ax: Axes, obs: Observation, *, robot_radius: float,
-                     tube_width: float = 0.006, style: str = "final", show_mec: bool = False,
-                     label: bool = True, title: str | None = None,
-                     palette: Palette = _PALETTE) -> None:
+def draw_observation(
+    ax: Axes,
+    obs: Observation,
+    *,
+    robot_radius: float,
+    tube_width: float = 0.006,
+    style: str = "final",
+    show_mec: bool = False,
+    label: bool = True,
+    title: str | None = None,
+    palette: Palette = _PALETTE,
+) -> None:
     """Draw one top view of an observation.
 
     Parameters
@@ -400,8 +515,16 @@ def draw_observation(ax: Axes, obs: Observation, *, robot_radius: float,
         Colours.
     """
     draw_static(ax, obs, style=style, label=label, palette=palette)
-    _MovingArtists(ax, obs, robot_radius=robot_radius, tube_width=tube_width, style=style,
-                   show_mec=show_mec, label=label, palette=palette)
+    _MovingArtists(
+        ax,
+        obs,
+        robot_radius=robot_radius,
+        tube_width=tube_width,
+        style=style,
+        show_mec=show_mec,
+        label=label,
+        palette=palette,
+    )
     if title is not None:
         ax.set_title(title, fontsize=10)
 
@@ -411,8 +534,9 @@ def draw_observation(ax: Axes, obs: Observation, *, robot_radius: float,
 # --------------------------------------------------------------------------- #
 
 
-def _scene_figure(arena: Rect, *, width_in: float, dpi: float,
-                  top_in: float = 0.15) -> tuple[Figure, Axes]:
+def _scene_figure(
+    arena: Rect, *, width_in: float, dpi: float, top_in: float = 0.15
+) -> tuple[Figure, Axes]:
     """A figure whose single axes fits the arena exactly (fixed margins, inches),
     with a height rounded to whole pixels."""
     left, right, bottom = 0.55, 0.12, 0.42
@@ -429,23 +553,49 @@ def _scene_figure(arena: Rect, *, width_in: float, dpi: float,
 def _legend_handles(obs: Observation, palette: Palette) -> list:
     """Proxy artists for a legend of a top view."""
     handles: list = [
-        Patch(facecolor=_lighter(palette.receptacle, 0.55), edgecolor=palette.receptacle,
-              label="receptacle"),
+        Patch(
+            facecolor=_lighter(palette.receptacle, 0.55),
+            edgecolor=palette.receptacle,
+            label="receptacle",
+        ),
     ]
     if obs.obstacles:
-        handles.append(Patch(facecolor=palette.obstacle, edgecolor=_darker(palette.obstacle),
-                             label="obstacle"))
+        handles.append(
+            Patch(facecolor=palette.obstacle, edgecolor=_darker(palette.obstacle), label="obstacle")
+        )
     handles += [
         Patch(facecolor=palette.obj, edgecolor=_darker(palette.obj, 0.6), label="object"),
-        Line2D([], [], color=palette.tube, linewidth=2.2, marker="o", markersize=4.5,
-               markerfacecolor=palette.marker, markeredgecolor=_darker(palette.marker, 0.55),
-               label="tube, markers"),
-        Line2D([], [], linestyle="none", marker="o", markersize=7,
-               markerfacecolor=palette.robot1, markeredgecolor=_darker(palette.robot1, 0.55),
-               label="robot 1"),
-        Line2D([], [], linestyle="none", marker="o", markersize=7,
-               markerfacecolor=palette.robot2, markeredgecolor=_darker(palette.robot2, 0.55),
-               label="robot 2"),
+        Line2D(
+            [],
+            [],
+            color=palette.tube,
+            linewidth=2.2,
+            marker="o",
+            markersize=4.5,
+            markerfacecolor=palette.marker,
+            markeredgecolor=_darker(palette.marker, 0.55),
+            label="tube, markers",
+        ),
+        Line2D(
+            [],
+            [],
+            linestyle="none",
+            marker="o",
+            markersize=7,
+            markerfacecolor=palette.robot1,
+            markeredgecolor=_darker(palette.robot1, 0.55),
+            label="robot 1",
+        ),
+        Line2D(
+            [],
+            [],
+            linestyle="none",
+            marker="o",
+            markersize=7,
+            markerfacecolor=palette.robot2,
+            markeredgecolor=_darker(palette.robot2, 0.55),
+            label="robot 2",
+        ),
     ]
     return handles
 
@@ -469,11 +619,20 @@ def _evenly_spaced(n: int, k: int) -> np.ndarray:
     return np.unique(np.round(np.linspace(0, n - 1, k)).astype(int))
 
 
-def snapshot_figure(observations: Sequence[Observation], *, robot_radius: float,
-                    n_ghosts: int = 6, title: str | None = None, path: str | Path | None = None,
-                    tube_width: float = 0.006, show_mec: bool = False, legend: bool = True,
-                    width_in: float = 6.4, dpi: float = 120,
-                    palette: Palette = _PALETTE) -> Figure:
+def snapshot_figure(
+    observations: Sequence[Observation],
+    *,
+    robot_radius: float,
+    n_ghosts: int = 6,
+    title: str | None = None,
+    path: str | Path | None = None,
+    tube_width: float = 0.006,
+    show_mec: bool = False,
+    legend: bool = True,
+    width_in: float = 6.4,
+    dpi: float = 120,
+    palette: Palette = _PALETTE,
+) -> Figure:
     """Snapshots of a run in one top view, in the style of the paper's Fig. 8.
 
     ``n_ghosts`` states evenly spaced over the run (the first one included, the
@@ -519,15 +678,38 @@ def snapshot_figure(observations: Sequence[Observation], *, robot_radius: float,
     fig, ax = _scene_figure(last.arena, width_in=width_in, dpi=dpi, top_in=top_in)
     draw_static(ax, last, palette=palette)
     for i in _evenly_spaced(len(observations) - 1, n_ghosts):
-        _MovingArtists(ax, observations[int(i)], robot_radius=robot_radius,
-                       tube_width=tube_width, style="ghost", show_mec=False, label=False,
-                       palette=palette)
-    _MovingArtists(ax, last, robot_radius=robot_radius, tube_width=tube_width, style="final",
-                   show_mec=show_mec, label=True, palette=palette)
+        _MovingArtists(
+            ax,
+            observations[int(i)],
+            robot_radius=robot_radius,
+            tube_width=tube_width,
+            style="ghost",
+            show_mec=False,
+            label=False,
+            palette=palette,
+        )
+    _MovingArtists(
+        ax,
+        last,
+        robot_radius=robot_radius,
+        tube_width=tube_width,
+        style="final",
+        show_mec=show_mec,
+        label=True,
+        palette=palette,
+    )
     if legend:
-        ax.legend(handles=_legend_handles(last, palette), loc="lower center",
-                  bbox_to_anchor=(0.5, 1.0), ncol=6, fontsize=7.5, frameon=False,
-                  handlelength=1.6, columnspacing=1.2, borderaxespad=0.3)
+        ax.legend(
+            handles=_legend_handles(last, palette),
+            loc="lower center",
+            bbox_to_anchor=(0.5, 1.0),
+            ncol=6,
+            fontsize=7.5,
+            frameon=False,
+            handlelength=1.6,
+            columnspacing=1.2,
+            borderaxespad=0.3,
+        )
     if title:
         fig.suptitle(title, fontsize=10, y=1.0 - 0.04 / fig.get_figheight(), va="top")
     if path is not None:
@@ -535,9 +717,18 @@ def snapshot_figure(observations: Sequence[Observation], *, robot_radius: float,
     return fig
 
 
-def scene_png(obs: Observation, path: str | Path, *, robot_radius: float,
-              title: str | None = None, tube_width: float = 0.006, show_mec: bool = False,
-              width_in: float = 6.4, dpi: float = 120, palette: Palette = _PALETTE) -> Path:
+def scene_png(
+    obs: Observation,
+    path: str | Path,
+    *,
+    robot_radius: float,
+    title: str | None = None,
+    tube_width: float = 0.006,
+    show_mec: bool = False,
+    width_in: float = 6.4,
+    dpi: float = 120,
+    palette: Palette = _PALETTE,
+) -> Path:
     """Save one top view of ``obs`` as a PNG.
 
     Parameters
@@ -564,21 +755,34 @@ def scene_png(obs: Observation, path: str | Path, *, robot_radius: float,
     Path
         The written file.
     """
-    fig, ax = _scene_figure(obs.arena, width_in=width_in, dpi=dpi,
-                            top_in=0.45 if title else 0.15)
-    draw_observation(ax, obs, robot_radius=robot_radius, tube_width=tube_width,
-                     show_mec=show_mec, title=title, palette=palette)
+    fig, ax = _scene_figure(obs.arena, width_in=width_in, dpi=dpi, top_in=0.45 if title else 0.15)
+    draw_observation(
+        ax,
+        obs,
+        robot_radius=robot_radius,
+        tube_width=tube_width,
+        show_mec=show_mec,
+        title=title,
+        palette=palette,
+    )
     return _save(fig, path, dpi)
 
 
 SeriesValue = np.ndarray | Mapping[str, np.ndarray]
 
 
-def timeseries_figure(t: np.ndarray, series: Mapping[str, SeriesValue], *,
-                      bands: Mapping[str, tuple[float, float]] | None = None,
-                      path: str | Path | None = None, title: str | None = None,
-                      xlabel: str = "t (s)", width_in: float = 6.4,
-                      panel_height_in: float = 1.35, dpi: float = 120) -> Figure:
+def timeseries_figure(
+    t: np.ndarray,
+    series: Mapping[str, SeriesValue],
+    *,
+    bands: Mapping[str, tuple[float, float]] | None = None,
+    path: str | Path | None = None,
+    title: str | None = None,
+    xlabel: str = "t (s)",
+    width_in: float = 6.4,
+    panel_height_in: float = 1.35,
+    dpi: float = 120,
+) -> Figure:
     """Stacked time series sharing the time axis (the paper's Fig. 8 d-h).
 
     Parameters
@@ -626,39 +830,64 @@ def timeseries_figure(t: np.ndarray, series: Mapping[str, SeriesValue], *,
             elif arr.ndim == 2:
                 items = [(f"[{j}]", arr[:, j]) for j in range(arr.shape[1])]
             else:
-                raise ValueError(f"series {key!r}: expected a (T,) or (T, k) array, "
-                                 f"got shape {arr.shape}")
+                raise ValueError(
+                    f"series {key!r}: expected a (T,) or (T, k) array, got shape {arr.shape}"
+                )
         for name, arr in items:
             if arr.shape != t.shape:
                 what = f"series {key!r}" + (f" line {name!r}" if name else "")
-                raise ValueError(f"{what}: {arr.shape[0] if arr.ndim else 0} samples "
-                                 f"for {len(t)} time stamps")
+                raise ValueError(
+                    f"{what}: {arr.shape[0] if arr.ndim else 0} samples for {len(t)} time stamps"
+                )
         lines_per_panel.append(items)
 
     n = len(series)
-    fig = Figure(figsize=(width_in, panel_height_in * n + 0.5 + (0.3 if title else 0.0)),
-                 dpi=dpi, layout="constrained", facecolor="white")
+    fig = Figure(
+        figsize=(width_in, panel_height_in * n + 0.5 + (0.3 if title else 0.0)),
+        dpi=dpi,
+        layout="constrained",
+        facecolor="white",
+    )
     FigureCanvasAgg(fig)
     axes = np.atleast_1d(fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0])
     colors = ["#1f4e9a", "#e41a1c", "#2ca02c", "#8e5bbf", "#f28e2b", "#555555"]
     for ax, (key, items) in zip(axes, zip(series, lines_per_panel, strict=True), strict=True):
         if key in bands:
             lo, hi = (float(v) for v in bands[key])
-            ax.axhspan(lo, hi, facecolor="#9fd39f", alpha=0.3, linewidth=0, zorder=0,
-                       gid="band")
+            ax.axhspan(lo, hi, facecolor="#9fd39f", alpha=0.3, linewidth=0, zorder=0, gid="band")
             for level in (lo, hi):
-                ax.axhline(level, color="#3a8a3a", linestyle=(0, (4, 2)), linewidth=0.9,
-                           zorder=1, gid="band_edge")
+                ax.axhline(
+                    level,
+                    color="#3a8a3a",
+                    linestyle=(0, (4, 2)),
+                    linewidth=0.9,
+                    zorder=1,
+                    gid="band_edge",
+                )
         for j, (name, arr) in enumerate(items):
-            ax.plot(t, arr, color=colors[j % len(colors)], linewidth=1.2,
-                    linestyle="-" if j == 0 else (0, (5, 1.5)), label=name, zorder=2)
+            ax.plot(
+                t,
+                arr,
+                color=colors[j % len(colors)],
+                linewidth=1.2,
+                linestyle="-" if j == 0 else (0, (5, 1.5)),
+                label=name,
+                zorder=2,
+            )
         ax.set_title(key, loc="left", fontsize=9, pad=3)
         ax.grid(True, color="#e6e6e6", linewidth=0.6, zorder=-1)
         ax.set_axisbelow(True)
         ax.tick_params(labelsize=8)
         if any(name is not None for name, _ in items):
-            ax.legend(fontsize=7, frameon=False, loc="lower right", bbox_to_anchor=(1.0, 1.0),
-                      ncol=len(items), borderaxespad=0.0, handlelength=2.2)
+            ax.legend(
+                fontsize=7,
+                frameon=False,
+                loc="lower right",
+                bbox_to_anchor=(1.0, 1.0),
+                ncol=len(items),
+                borderaxespad=0.0,
+                handlelength=2.2,
+            )
         for spine in ("top", "right"):
             ax.spines[spine].set_visible(False)
     finite_t = t[np.isfinite(t)]
@@ -695,14 +924,24 @@ class _PaletteGifWriter(PillowWriter):
             self._palette_image = im.quantize(colors=256, method=Image.Quantize.MEDIANCUT)
             self._frames[-1] = self._palette_image
         else:
-            self._frames[-1] = im.quantize(palette=self._palette_image,
-                                           dither=Image.Dither.NONE)
+            self._frames[-1] = im.quantize(palette=self._palette_image, dither=Image.Dither.NONE)
 
 
-def animate(observations: Sequence[Observation], path: str | Path, *, robot_radius: float,
-            fps: int = 10, max_frames: int = 200, trail: bool = True,
-            tube_width: float = 0.006, show_mec: bool = False, title: str | None = None,
-            width_in: float = 5.0, dpi: float = 100, palette: Palette = _PALETTE) -> Path:
+def animate(
+    observations: Sequence[Observation],
+    path: str | Path,
+    *,
+    robot_radius: float,
+    fps: int = 10,
+    max_frames: int = 200,
+    trail: bool = True,
+    tube_width: float = 0.006,
+    show_mec: bool = False,
+    title: str | None = None,
+    width_in: float = 5.0,
+    dpi: float = 100,
+    palette: Palette = _PALETTE,
+) -> Path:
     """Write an animated GIF of a run (matplotlib's Pillow writer, no ffmpeg).
 
     One figure is reused: walls, receptacle and obstacles are drawn once (from
@@ -756,16 +995,40 @@ def animate(observations: Sequence[Observation], path: str | Path, *, robot_radi
 
     fig, ax = _scene_figure(frames[0].arena, width_in=width_in, dpi=dpi, top_in=0.3)
     draw_static(ax, frames[0], palette=palette)
-    clock = ax.text(0.0, 1.0, "", transform=ax.transAxes, ha="left", va="bottom",
-                    fontsize=9, family="monospace", gid="clock")
+    clock = ax.text(
+        0.0,
+        1.0,
+        "",
+        transform=ax.transAxes,
+        ha="left",
+        va="bottom",
+        fontsize=9,
+        family="monospace",
+        gid="clock",
+    )
     trail_line: Line2D | None = None
     centres = np.zeros((0, 2))
     if trail:
         centres = np.array([_objects_circle(o)[0] for o in frames]).reshape(-1, 2)
-        (trail_line,) = ax.plot([], [], color=palette.mec, linewidth=1.2,
-                                linestyle=(0, (1, 1.5)), zorder=_Z_FINAL - 0.5, gid="trail")
-    moving = _MovingArtists(ax, frames[0], robot_radius=robot_radius, tube_width=tube_width,
-                            style="final", show_mec=show_mec, label=True, palette=palette)
+        (trail_line,) = ax.plot(
+            [],
+            [],
+            color=palette.mec,
+            linewidth=1.2,
+            linestyle=(0, (1, 1.5)),
+            zorder=_Z_FINAL - 0.5,
+            gid="trail",
+        )
+    moving = _MovingArtists(
+        ax,
+        frames[0],
+        robot_radius=robot_radius,
+        tube_width=tube_width,
+        style="final",
+        show_mec=show_mec,
+        label=True,
+        palette=palette,
+    )
     prefix = f"{title}   " if title else ""
 
     writer = _PaletteGifWriter(fps=fps)
@@ -773,9 +1036,16 @@ def animate(observations: Sequence[Observation], path: str | Path, *, robot_radi
         for k, obs in enumerate(frames):
             if not moving.compatible(obs):
                 moving.remove()
-                moving = _MovingArtists(ax, obs, robot_radius=robot_radius,
-                                        tube_width=tube_width, style="final",
-                                        show_mec=show_mec, label=True, palette=palette)
+                moving = _MovingArtists(
+                    ax,
+                    obs,
+                    robot_radius=robot_radius,
+                    tube_width=tube_width,
+                    style="final",
+                    show_mec=show_mec,
+                    label=True,
+                    palette=palette,
+                )
             else:
                 moving.update(obs)
             clock.set_text(f"{prefix}t = {obs.t:6.2f} s")

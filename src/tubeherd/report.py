@@ -26,7 +26,9 @@ def observations(header: dict[str, Any], steps: list[dict[str, Any]]) -> list[Ob
     receptacle, arena = Rect(**header["receptacle"]), Rect(**header["arena"])
     out = []
     for s in steps:
-        markers = np.array([[np.nan if v is None else v for v in row] for row in s["markers"]], dtype=float)
+        markers = np.array(
+            [[np.nan if v is None else v for v in row] for row in s["markers"]], dtype=float
+        )
         out.append(
             Observation(
                 t=s["t"],
@@ -57,20 +59,33 @@ def make_figures(log_path: str | Path, out_dir: str | Path) -> list[Path]:
     name = header["scenario"]["name"]
     outcome = end["summary"]["outcome"] if end else "killed"
     written = [
-        snapshot_figure(obs, robot_radius=r_e, title=f"{name}: {outcome} at t = {obs[-1].t:.1f} s",
-                        path=out / "snapshots.png") and out / "snapshots.png"
+        snapshot_figure(
+            obs,
+            robot_radius=r_e,
+            title=f"{name}: {outcome} at t = {obs[-1].t:.1f} s",
+            path=out / "snapshots.png",
+        )
+        and out / "snapshots.png"
     ]
     t = np.array([s["t"] for s in steps])
     tube_err = np.array(
-        [np.nan if s["prediction_error"]["tube_sum_m"] is None else s["prediction_error"]["tube_sum_m"]
-         for s in steps], dtype=float)
+        [
+            np.nan
+            if s["prediction_error"]["tube_sum_m"] is None
+            else s["prediction_error"]["tube_sum_m"]
+            for s in steps
+        ],
+        dtype=float,
+    )
     obj = np.full((len(steps), 2), np.nan)
     for k, s in enumerate(steps):
         e = s["prediction_error"]["object_xy_m"]
         if e is not None:
             obj[k] = e
     series = {
-        "||p_v - p_t|| (m)": np.where([s["stage"] == "envelop" for s in steps], _series(steps, "distance"), np.nan),
+        "||p_v - p_t|| (m)": np.where(
+            [s["stage"] == "envelop" for s in steps], _series(steps, "distance"), np.nan
+        ),
         "theta (rad)": _series(steps, "theta"),
         "tube error sum_j ||q_j^p - q_j|| (m)": tube_err,
         "object error p_t^p - p_t (m)": {"x": obj[:, 0], "y": obj[:, 1]},
@@ -79,8 +94,13 @@ def make_figures(log_path: str | Path, out_dir: str | Path) -> list[Path]:
         "tube error sum_j ||q_j^p - q_j|| (m)": (0.0, 0.06),
         "object error p_t^p - p_t (m)": (-0.03, 0.03),
     }
-    timeseries_figure(t, series, bands=bands, path=out / "timeseries.png",
-                      title=f"{name}: enveloping and transport")
+    timeseries_figure(
+        t,
+        series,
+        bands=bands,
+        path=out / "timeseries.png",
+        title=f"{name}: enveloping and transport",
+    )
     written.append(out / "timeseries.png")
     animate(obs, out / "run.gif", robot_radius=r_e)
     written.append(out / "run.gif")

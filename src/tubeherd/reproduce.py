@@ -42,8 +42,10 @@ SCALING_SCENARIO = "table1_2x4"
 
 PAPER = {
     "table1": {size: {"maxmargin": 3, "apf": 0, "runs": 3} for size in TABLE1},
-    "table2": {"maxmargin": {"mean_s": 1.128, "min_s": 0.511, "max_s": 1.484},
-               "apf": {"mean_s": 1.143, "min_s": 0.764, "max_s": 1.672}},
+    "table2": {
+        "maxmargin": {"mean_s": 1.128, "min_s": 0.511, "max_s": 1.484},
+        "apf": {"mean_s": 1.143, "min_s": 0.764, "max_s": 1.672},
+    },
     "tube_error_bound_m": 0.06,
     "object_error_bound_m": 0.03,
 }
@@ -73,13 +75,18 @@ def _run_job(job: Job) -> dict[str, Any]:
     res = run_mission(sc, seed=job.seed, out_dir=out, until=job.until, scenario_path=job.scenario)
     _, steps, _ = read_log(out / LOG_NAME)
     env_times = [
-        r["solver"]["solve_time_s"] for r in steps
+        r["solver"]["solve_time_s"]
+        for r in steps
         if r["stage"] == "envelop" and r.get("solver", {}).get("solve_time_s") is not None
     ]
     if job.figures:
         make_figures(out / LOG_NAME, out)
-    return {"key": job.key, "summary": res.summary, "envelop_solve_times_s": env_times,
-            "out": str(out)}
+    return {
+        "key": job.key,
+        "summary": res.summary,
+        "envelop_solve_times_s": env_times,
+        "out": str(out),
+    }
 
 
 def _table1_success(s: dict[str, Any]) -> bool:
@@ -97,20 +104,42 @@ def jobs_for(out: Path, runs: int) -> list[Job]:
         for size in TABLE1:
             for method in METHODS:
                 for seed in range(runs):
-                    jobs.append(Job(
-                        f"{layout}/{size}/{method}/{seed}",
-                        str(SCENARIO_DIR / f"table1_{size}.yaml"), seed, "envelop",
-                        (f"controller.avoidance={method}", *ENVELOP_LIMIT, *extra),
-                        str(out / "runs" / f"{layout}_{size}_{method}_seed{seed}"), figures=True))
+                    jobs.append(
+                        Job(
+                            f"{layout}/{size}/{method}/{seed}",
+                            str(SCENARIO_DIR / f"table1_{size}.yaml"),
+                            seed,
+                            "envelop",
+                            (f"controller.avoidance={method}", *ENVELOP_LIMIT, *extra),
+                            str(out / "runs" / f"{layout}_{size}_{method}_seed{seed}"),
+                            figures=True,
+                        )
+                    )
     for name in FIGURES:
-        jobs.append(Job(f"figure/{name}", str(SCENARIO_DIR / f"{name}.yaml"), 0, "delivered", (),
-                        str(out / "runs" / name), figures=True))
+        jobs.append(
+            Job(
+                f"figure/{name}",
+                str(SCENARIO_DIR / f"{name}.yaml"),
+                0,
+                "delivered",
+                (),
+                str(out / "runs" / name),
+                figures=True,
+            )
+        )
     for m in SCALING_M:
         for method in METHODS:
-            jobs.append(Job(
-                f"scaling/{m}/{method}", str(SCENARIO_DIR / f"{SCALING_SCENARIO}.yaml"), 0,
-                "envelop", (f"controller.avoidance={method}", f"tube.markers={m}", *ENVELOP_LIMIT),
-                str(out / "runs" / f"scaling_m{m}_{method}"), figures=False))
+            jobs.append(
+                Job(
+                    f"scaling/{m}/{method}",
+                    str(SCENARIO_DIR / f"{SCALING_SCENARIO}.yaml"),
+                    0,
+                    "envelop",
+                    (f"controller.avoidance={method}", f"tube.markers={m}", *ENVELOP_LIMIT),
+                    str(out / "runs" / f"scaling_m{m}_{method}"),
+                    figures=False,
+                )
+            )
     return jobs
 
 
@@ -139,8 +168,13 @@ def reproduce(out: Path, runs: int = 3, jobs: int = 2, progress=None) -> dict[st
 def _stats_s(times: list[float]) -> dict[str, float | None]:
     if not times:
         return {"mean_s": None, "min_s": None, "max_s": None, "median_s": None, "n": 0}
-    return {"mean_s": statistics.fmean(times), "min_s": min(times), "max_s": max(times),
-            "median_s": statistics.median(times), "n": len(times)}
+    return {
+        "mean_s": statistics.fmean(times),
+        "min_s": min(times),
+        "max_s": max(times),
+        "median_s": statistics.median(times),
+        "n": len(times),
+    }
 
 
 def _table1(results: dict[str, dict[str, Any]], layout: str, runs: int, times=None):  # noqa: ANN001
@@ -214,8 +248,11 @@ def _run_row(r: dict[str, Any]) -> dict[str, Any]:
 
 def _scaling_row(r: dict[str, Any]) -> dict[str, Any]:
     t = r["envelop_solve_times_s"]
-    return {"success": _table1_success(r["summary"]), **_stats_s(t),
-            "envelop_s": r["summary"]["times"]["envelop_s"]}
+    return {
+        "success": _table1_success(r["summary"]),
+        **_stats_s(t),
+        "envelop_s": r["summary"]["times"]["envelop_s"],
+    }
 
 
 def _clean(x: Any) -> Any:
@@ -239,48 +276,78 @@ def _f(v: Any, n: int = 3, scale: float = 1.0) -> str:
 
 def render(d: dict[str, Any], out: Path) -> str:
     runs = next(iter(d["table1"].values()))["runs"]
-    lines = ["# tubeherd reproduces the paper", "",
-             "Every number here is in `results.json`. Simulation: MuJoCo 4.0 (elastic-rod tube, "
-             "unicycle robots, Coulomb friction), the paper's parameters (N = 30, N_s = 4, "
-             "dt = 0.15 s, m = 3 unless said). Runs differ by seed through small perturbations "
-             "of the start poses. Enveloping-only runs (Table I, scaling) stop after 60 s "
-             "simulated.", ""]
+    lines = [
+        "# tubeherd reproduces the paper",
+        "",
+        "Every number here is in `results.json`. Simulation: MuJoCo 4.0 (elastic-rod tube, "
+        "unicycle robots, Coulomb friction), the paper's parameters (N = 30, N_s = 4, "
+        "dt = 0.15 s, m = 3 unless said). Runs differ by seed through small perturbations "
+        "of the start poses. Enveloping-only runs (Table I, scaling) stop after 60 s "
+        "simulated.",
+        "",
+    ]
     # Table I
-    lines += ["## Table I: passing cube obstacles while enveloping", "",
-              f"Successful runs (enveloping completed without touching the obstacle) out of {runs}.", "",
-              "| obstacle | max-margin (ours) | APF | paper: ours | paper: APF |",
-              "|---|---|---|---|---|"]
+    lines += [
+        "## Table I: passing cube obstacles while enveloping",
+        "",
+        f"Successful runs (enveloping completed without touching the obstacle) out of {runs}.",
+        "",
+        "| obstacle | max-margin (ours) | APF | paper: ours | paper: APF |",
+        "|---|---|---|---|---|",
+    ]
     for size, row in d["table1"].items():
         p = d["paper"]["table1"][size]
-        lines.append(f"| {size} cubes | {row['maxmargin']}/{runs} | {row['apf']}/{runs} | "
-                     f"{p['maxmargin']}/3 | {p['apf']}/3 |")
-    lines += ["", "Per run: outcome, enveloping time, closest approach to the obstacle "
-              "(tube or robot, m), robot distance range (m).", "",
-              "| obstacle | method | seed | outcome | enveloping s | min obstacle clearance | robot distance |",
-              "|---|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {size} cubes | {row['maxmargin']}/{runs} | {row['apf']}/{runs} | "
+            f"{p['maxmargin']}/3 | {p['apf']}/3 |"
+        )
+    lines += [
+        "",
+        "Per run: outcome, enveloping time, closest approach to the obstacle "
+        "(tube or robot, m), robot distance range (m).",
+        "",
+        "| obstacle | method | seed | outcome | enveloping s | min obstacle clearance | robot distance |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for size, methods in d["table1_runs"].items():
         for method, rows in methods.items():
             for seed, r in enumerate(rows):
                 rd = r["robot_distance_m"]
-                lines.append(f"| {size} | {method} | {seed} | {r['outcome']} | {_f(r['envelop_s'], 1)} | "
-                             f"{_f(r['min_obstacle_m'])} | {_f(rd['min'])}-{_f(rd['max'])} |")
-    apf_fail = [(size, seed, r) for size, m in d["table1_runs"].items()
-                for seed, r in enumerate(m["apf"]) if not _passed(r["outcome"], r["min_obstacle_m"])]
-    mm_fail = [(size, seed, r) for size, m in d["table1_runs"].items()
-               for seed, r in enumerate(m["maxmargin"])
-               if not _passed(r["outcome"], r["min_obstacle_m"])]
+                lines.append(
+                    f"| {size} | {method} | {seed} | {r['outcome']} | {_f(r['envelop_s'], 1)} | "
+                    f"{_f(r['min_obstacle_m'])} | {_f(rd['min'])}-{_f(rd['max'])} |"
+                )
+    apf_fail = [
+        (size, seed, r)
+        for size, m in d["table1_runs"].items()
+        for seed, r in enumerate(m["apf"])
+        if not _passed(r["outcome"], r["min_obstacle_m"])
+    ]
+    mm_fail = [
+        (size, seed, r)
+        for size, m in d["table1_runs"].items()
+        for seed, r in enumerate(m["maxmargin"])
+        if not _passed(r["outcome"], r["min_obstacle_m"])
+    ]
     lines += ["", "### Fig. 10: APF's failures", ""]
     if apf_fail:
         for size, seed, r in apf_fail:
             rel = os.path.relpath(Path(r["out"]) / "snapshots.png", out)
-            lines += [f"APF, {size} cubes, seed {seed}: {r['outcome']} ({r['reason']}).", "",
-                      f"![APF {size} seed {seed}]({rel})", ""]
+            lines += [
+                f"APF, {size} cubes, seed {seed}: {r['outcome']} ({r['reason']}).",
+                "",
+                f"![APF {size} seed {seed}]({rel})",
+                "",
+            ]
     else:
-        lines += ["APF did not fail in simulation on these layouts: every APF run enveloped the "
-                  "object without touching the cubes. The paper's APF failure (the two tube ends "
-                  "pulled apart by conflicting repulsions) does not appear here; it was not tuned "
-                  "to appear. What differs is reported in the per-run table: APF passes closer to "
-                  "the obstacle than max-margin.", ""]
+        lines += [
+            "APF did not fail in simulation on these layouts: every APF run enveloped the "
+            "object without touching the cubes. The paper's APF failure (the two tube ends "
+            "pulled apart by conflicting repulsions) does not appear here; it was not tuned "
+            "to appear. What differs is reported in the per-run table: APF passes closer to "
+            "the obstacle than max-margin.",
+            "",
+        ]
         r = d["table1_runs"]["2x4"]["apf"][0]
         rel = os.path.relpath(Path(r["out"]) / "snapshots.png", out)
         lines += [f"![APF 2x4 seed 0]({rel})", ""]
@@ -289,73 +356,118 @@ def render(d: dict[str, Any], out: Path) -> str:
         for size, seed, r in mm_fail:
             lines.append(f"- {size} cubes, seed {seed}: {r['outcome']} ({r['reason']})")
         lines.append("")
-    lines += ["### Table I, second layout: cubes centred 2 cm right of robot 1's path", "",
-              "The same obstacles moved to x = 0.87 m, so that robot 1 and the right half of "
-              "the tube head straight for them (a face-on approach).", "",
-              "| obstacle | max-margin | APF |", "|---|---|---|"]
+    lines += [
+        "### Table I, second layout: cubes centred 2 cm right of robot 1's path",
+        "",
+        "The same obstacles moved to x = 0.87 m, so that robot 1 and the right half of "
+        "the tube head straight for them (a face-on approach).",
+        "",
+        "| obstacle | max-margin | APF |",
+        "|---|---|---|",
+    ]
     for size, row in d["table1_centred"].items():
         lines.append(f"| {size} cubes | {row['maxmargin']}/{runs} | {row['apf']}/{runs} |")
-    lines += ["", "| obstacle | method | seed | outcome | enveloping s | min obstacle clearance | reason |",
-              "|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| obstacle | method | seed | outcome | enveloping s | min obstacle clearance | reason |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for size, methods in d["table1_centred_runs"].items():
         for method, rows in methods.items():
             for seed, r in enumerate(rows):
-                lines.append(f"| {size} | {method} | {seed} | {r['outcome']} | {_f(r['envelop_s'], 1)} | "
-                             f"{_f(r['min_obstacle_m'])} | {r['reason']} |")
+                lines.append(
+                    f"| {size} | {method} | {seed} | {r['outcome']} | {_f(r['envelop_s'], 1)} | "
+                    f"{_f(r['min_obstacle_m'])} | {r['reason']} |"
+                )
     for size, methods in d["table1_centred_runs"].items():
         for method, rows in methods.items():
             r = rows[0]
             if not _passed(r["outcome"], r["min_obstacle_m"]):
                 rel = os.path.relpath(Path(r["out"]) / "snapshots.png", out)
-                lines += ["", f"{method}, {size} cubes, centred, seed 0: {r['outcome']}.", "",
-                          f"![{method} {size} centred]({rel})"]
+                lines += [
+                    "",
+                    f"{method}, {size} cubes, centred, seed 0: {r['outcome']}.",
+                    "",
+                    f"![{method} {size} centred]({rel})",
+                ]
     lines.append("")
     # Table II
-    lines += ["## Table II: time per solve of (7)", "",
-              "| method | mean s | min s | max s | median s | solves | paper mean s | paper min s | paper max s |",
-              "|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "## Table II: time per solve of (7)",
+        "",
+        "| method | mean s | min s | max s | median s | solves | paper mean s | paper min s | paper max s |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for m in METHODS:
         t, p = d["table2"][m], d["paper"]["table2"][m]
-        lines.append(f"| {m} | {_f(t['mean_s'], 4)} | {_f(t['min_s'], 4)} | {_f(t['max_s'], 4)} | "
-                     f"{_f(t['median_s'], 4)} | {t['n']} | {p['mean_s']} | {p['min_s']} | {p['max_s']} |")
+        lines.append(
+            f"| {m} | {_f(t['mean_s'], 4)} | {_f(t['min_s'], 4)} | {_f(t['max_s'], 4)} | "
+            f"{_f(t['median_s'], 4)} | {t['n']} | {p['mean_s']} | {p['min_s']} | {p['max_s']} |"
+        )
     # Figures
-    lines += ["", "## Fig. 8 and Fig. 9: whole missions", "",
-              "| scenario | outcome | enveloping s | transport s | final ‖p_v − p_t‖ m | final θ rad | "
-              "min object clearance m | min obstacle clearance m | tube error p95 m | object error p50 m |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "## Fig. 8 and Fig. 9: whole missions",
+        "",
+        "| scenario | outcome | enveloping s | transport s | final ‖p_v − p_t‖ m | final θ rad | "
+        "min object clearance m | min obstacle clearance m | tube error p95 m | object error p50 m |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, r in d["figures"].items():
-        lines.append(f"| {name} | {r['outcome']} | {_f(r['envelop_s'], 1)} | {_f(r['transport_s'], 1)} | "
-                     f"{_f(r['final_distance_m'])} | {_f(r['final_theta_rad'])} | "
-                     f"{_f(r['min_object_clearance_m'])} | {_f(r['min_obstacle_m'])} | "
-                     f"{_f(r['tube_sum_m_p95'])} | {_f(r['object_m_p50'])} |")
+        lines.append(
+            f"| {name} | {r['outcome']} | {_f(r['envelop_s'], 1)} | {_f(r['transport_s'], 1)} | "
+            f"{_f(r['final_distance_m'])} | {_f(r['final_theta_rad'])} | "
+            f"{_f(r['min_object_clearance_m'])} | {_f(r['min_obstacle_m'])} | "
+            f"{_f(r['tube_sum_m_p95'])} | {_f(r['object_m_p50'])} |"
+        )
     for name, r in d["figures"].items():
         snap = os.path.relpath(Path(r["out"]) / "snapshots.png", out)
         ts = os.path.relpath(Path(r["out"]) / "timeseries.png", out)
-        lines += ["", f"### {name}", "", f"![{name} snapshots]({snap})", "",
-                  f"![{name} time series]({ts})"]
+        lines += [
+            "",
+            f"### {name}",
+            "",
+            f"![{name} snapshots]({snap})",
+            "",
+            f"![{name} time series]({ts})",
+        ]
     # Scaling
-    lines += ["", f"## Scaling with the number of feature points m ({SCALING_SCENARIO})", "",
-              "| m | method | success | mean solve ms | max solve ms | enveloping s |",
-              "|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        f"## Scaling with the number of feature points m ({SCALING_SCENARIO})",
+        "",
+        "| m | method | success | mean solve ms | max solve ms | enveloping s |",
+        "|---|---|---|---|---|---|",
+    ]
     for m, row in d["scaling"].items():
         for method, r in row.items():
-            lines.append(f"| {m} | {method} | {'yes' if r['success'] else 'no'} | "
-                         f"{_f(r['mean_s'], 1, 1e3)} | {_f(r['max_s'], 1, 1e3)} | {_f(r['envelop_s'], 1)} |")
+            lines.append(
+                f"| {m} | {method} | {'yes' if r['success'] else 'no'} | "
+                f"{_f(r['mean_s'], 1, 1e3)} | {_f(r['max_s'], 1, 1e3)} | {_f(r['envelop_s'], 1)} |"
+            )
     _scaling_plot(d, out / "scaling.png")
     lines += ["", "![solve time against m](scaling.png)", ""]
     # Paper vs tubeherd
     lines += ["## Paper vs tubeherd", "", "| quantity | paper | tubeherd |", "|---|---|---|"]
     for size in TABLE1:
-        lines.append(f"| Table I {size}, max-margin successes | 3/3 | {d['table1'][size]['maxmargin']}/{runs} |")
+        lines.append(
+            f"| Table I {size}, max-margin successes | 3/3 | {d['table1'][size]['maxmargin']}/{runs} |"
+        )
         lines.append(f"| Table I {size}, APF successes | 0/3 | {d['table1'][size]['apf']}/{runs} |")
     for m in METHODS:
         t, p = d["table2"][m], d["paper"]["table2"][m]
-        lines.append(f"| Table II {m}: mean / min / max s per solve | {p['mean_s']} / {p['min_s']} / "
-                     f"{p['max_s']} | {_f(t['mean_s'], 4)} / {_f(t['min_s'], 4)} / {_f(t['max_s'], 4)} |")
-    lines.append(f"| tube prediction error sum_j ‖q_j^p − q_j‖ | mostly within 0.06 m | "
-                 f"p95 at most {_f(d['prediction']['tube_sum_m_p95_max'])} m over Fig. 8-9 |")
-    lines.append(f"| object prediction error | within ±0.03 m | median at most "
-                 f"{_f(d['prediction']['object_m_p50_max'])} m over Fig. 8-9 |")
+        lines.append(
+            f"| Table II {m}: mean / min / max s per solve | {p['mean_s']} / {p['min_s']} / "
+            f"{p['max_s']} | {_f(t['mean_s'], 4)} / {_f(t['min_s'], 4)} / {_f(t['max_s'], 4)} |"
+        )
+    lines.append(
+        f"| tube prediction error sum_j ‖q_j^p − q_j‖ | mostly within 0.06 m | "
+        f"p95 at most {_f(d['prediction']['tube_sum_m_p95_max'])} m over Fig. 8-9 |"
+    )
+    lines.append(
+        f"| object prediction error | within ±0.03 m | median at most "
+        f"{_f(d['prediction']['object_m_p50_max'])} m over Fig. 8-9 |"
+    )
     delivered = sum(r["success"] for r in d["figures"].values())
     lines.append(f"| Fig. 8-9 missions delivered | 7/7 | {delivered}/{len(d['figures'])} |")
     lines.append("")

@@ -126,7 +126,9 @@ class RunLog:
         self._f.close()
 
 
-def read_log(path: str | Path) -> tuple[dict[str, Any], list[dict[str, Any]], dict[str, Any] | None]:
+def read_log(
+    path: str | Path,
+) -> tuple[dict[str, Any], list[dict[str, Any]], dict[str, Any] | None]:
     """Header, step records and end record (None for a run that was killed)."""
     header, steps, end = None, [], None
     with Path(path).open() as f:
@@ -184,12 +186,20 @@ def run_mission(
         out_dir.mkdir(parents=True, exist_ok=True)
         log = RunLog(out_dir / LOG_NAME)
     if log:
-        log.write({
-            "type": "header", "version": __version__, "scenario": scenario.model_dump(mode="json"),
-            "scenario_path": scenario_path, "seed": seed, "until": until,
-            "obstacles": list(obs.obstacles), "receptacle": obs.receptacle.__dict__,
-            "arena": obs.arena.__dict__, "robot_radius": scenario.robots.radius,
-        })
+        log.write(
+            {
+                "type": "header",
+                "version": __version__,
+                "scenario": scenario.model_dump(mode="json"),
+                "scenario_path": scenario_path,
+                "seed": seed,
+                "until": until,
+                "obstacles": list(obs.obstacles),
+                "receptacle": obs.receptacle.__dict__,
+                "arena": obs.arena.__dict__,
+                "robot_radius": scenario.robots.radius,
+            }
+        )
     outcome, reason = "timeout", f"time limit {sim.time_limit} s reached"
     stage_time = dict.fromkeys(("envelop", "transport"), 0.0)
     min_clear = {"object_envelop": math.inf, "obstacle": math.inf, "wall": math.inf}
@@ -219,7 +229,7 @@ def run_mission(
                     pe_tube = float(np.linalg.norm(pred - obs.markers, axis=1).sum())
                     tube_err.append(pe_tube)
                 elif kind == "transport":
-                    pe_obj = (pred - object_circle(obs)[0])
+                    pe_obj = pred - object_circle(obs)[0]
                     obj_err.append(float(np.linalg.norm(pe_obj)))
             if stage in ("done", "delivered"):
                 outcome = "delivered" if stage == "delivered" else "enveloped"
@@ -229,8 +239,11 @@ def run_mission(
             if obs.t >= sim.time_limit:
                 _log_step(log, obs, stage, None, None, truth, pe_tube, pe_obj)
                 break
-            hit = [k for k in ("tube_obstacle", "robot_obstacle", "tube_wall", "robot_wall")
-                   if truth.contacts[k]]
+            hit = [
+                k
+                for k in ("tube_obstacle", "robot_obstacle", "tube_wall", "robot_wall")
+                if truth.contacts[k]
+            ]
             if hit:
                 outcome, reason = "collision", f"contact {', '.join(hit)} at t = {obs.t:.2f} s"
                 _log_step(log, obs, stage, None, None, truth, pe_tube, pe_obj)
@@ -240,13 +253,21 @@ def run_mission(
             rec = ctrl.last
             if stage == "envelop":
                 min_clear["object_envelop"] = min(
-                    min_clear["object_envelop"], truth.clearance["tube_object"],
-                    truth.clearance["robot_object"])
-                object_contact_envelop |= truth.contacts["tube_object"] or truth.contacts["robot_object"]
-            min_clear["obstacle"] = min(min_clear["obstacle"], truth.clearance["tube_obstacle"],
-                                        truth.clearance["robot_obstacle"])
-            min_clear["wall"] = min(min_clear["wall"], truth.clearance["tube_wall"],
-                                    truth.clearance["robot_wall"])
+                    min_clear["object_envelop"],
+                    truth.clearance["tube_object"],
+                    truth.clearance["robot_object"],
+                )
+                object_contact_envelop |= (
+                    truth.contacts["tube_object"] or truth.contacts["robot_object"]
+                )
+            min_clear["obstacle"] = min(
+                min_clear["obstacle"],
+                truth.clearance["tube_obstacle"],
+                truth.clearance["robot_obstacle"],
+            )
+            min_clear["wall"] = min(
+                min_clear["wall"], truth.clearance["tube_wall"], truth.clearance["robot_wall"]
+            )
             d = float(np.linalg.norm(obs.chi[0] - obs.chi[1]))
             d_range = [min(d_range[0], d), max(d_range[1], d)]
             _log_step(log, obs, stage, u, rec, truth, pe_tube, pe_obj)
@@ -262,9 +283,25 @@ def run_mission(
     stats = envelop.stats.merge(transport.stats)
     p_t, r_t = object_circle(obs)
     summary = _summary(
-        scenario, scenario_path, seed, outcome, reason, sup, stage_time, obs, p_t, r_t, env_errors,
-        min_clear, object_contact_envelop, stats, tube_err, obj_err, d_range,
-        time.perf_counter() - wall0, until,
+        scenario,
+        scenario_path,
+        seed,
+        outcome,
+        reason,
+        sup,
+        stage_time,
+        obs,
+        p_t,
+        r_t,
+        env_errors,
+        min_clear,
+        object_contact_envelop,
+        stats,
+        tube_err,
+        obj_err,
+        d_range,
+        time.perf_counter() - wall0,
+        until,
     )
     if log:
         log.write({"type": "end", "summary": summary})
@@ -281,29 +318,65 @@ def _log_step(log: RunLog | None, obs, stage, u, rec, truth, pe_tube, pe_obj) ->
     if rec is not None:
         res = rec.result
         r.update(
-            p_t=rec.p_t, r_t=rec.r_t, distance=rec.distance, theta=rec.theta,
-            alpha_theta=rec.alpha_theta, steer_active=rec.steer_active,
-            n_obstacles=rec.n_obstacles, predicted=rec.predicted, excitation=rec.excitation,
+            p_t=rec.p_t,
+            r_t=rec.r_t,
+            distance=rec.distance,
+            theta=rec.theta,
+            alpha_theta=rec.alpha_theta,
+            steer_active=rec.steer_active,
+            n_obstacles=rec.n_obstacles,
+            predicted=rec.predicted,
+            excitation=rec.excitation,
             solver={
-                "solved": rec.solved, "fallback": rec.fallback,
-                **({
-                    "success": res.success, "status": res.status, "iterations": res.iterations,
-                    "solve_time_s": res.solve_time, "objective": res.objective,
-                    "costs": res.costs,
-                    "plan_robots": res.robots[:, :, :2],
-                } if res is not None else {}),
+                "solved": rec.solved,
+                "fallback": rec.fallback,
+                **(
+                    {
+                        "success": res.success,
+                        "status": res.status,
+                        "iterations": res.iterations,
+                        "solve_time_s": res.solve_time,
+                        "objective": res.objective,
+                        "costs": res.costs,
+                        "plan_robots": res.robots[:, :, :2],
+                    }
+                    if res is not None
+                    else {}
+                ),
             },
         )
     r["prediction_error"] = {"tube_sum_m": pe_tube, "object_xy_m": pe_obj}
     r["truth"] = {
-        "object_poses": truth.object_poses, "tube_length": truth.tube_length,
-        "clearance": truth.clearance, "contacts": truth.contacts, "penetration": truth.penetration,
+        "object_poses": truth.object_poses,
+        "tube_length": truth.tube_length,
+        "clearance": truth.clearance,
+        "contacts": truth.contacts,
+        "penetration": truth.penetration,
     }
     log.write(r)
 
 
-def _summary(sc: Scenario, path, seed, outcome, reason, sup, stage_time, obs, p_t, r_t, env_errors,  # noqa: ANN001
-             min_clear, contact_env, stats: SolverStats, tube_err, obj_err, d_range, wall, until):
+def _summary(
+    sc: Scenario,
+    path,
+    seed,
+    outcome,
+    reason,
+    sup,
+    stage_time,
+    obs,
+    p_t,
+    r_t,
+    env_errors,  # noqa: ANN001
+    min_clear,
+    contact_env,
+    stats: SolverStats,
+    tube_err,
+    obj_err,
+    d_range,
+    wall,
+    until,
+):
     ms = [1e3 * t for t in stats.solve_times]
     rz = obs.receptacle
     whole_inside = bool(all(rz.contains(o).all() for o in obs.objects))

@@ -386,8 +386,10 @@ def _print_table(result: dict[str, Any], d: dict[str, Any]) -> None:
             f"{o1['median'] * mm:7.2f} {o1['p95'] * mm:7.2f} {100 * o1['fraction_within']:7.1f}% "
             f"{on['median'] * mm:7.2f} {on['p95'] * mm:7.2f} {100 * on['fraction_within']:7.1f}%"
         )
-    print(f"default = {result['default_estimator']} (the scenario's controller.estimator); "
-          f"prior_only is the baseline")
+    print(
+        f"default = {result['default_estimator']} (the scenario's controller.estimator); "
+        f"prior_only is the baseline"
+    )
     o1, on = d["object_one_step_error_m"], d["object_ns_step_error_m"]
     for label, o in (("1-step", o1), ("N_s-step", on)):
         print(

@@ -80,16 +80,36 @@ def warm_result(states: np.ndarray, inputs: np.ndarray) -> MPCResult:
     """A stand-in :class:`MPCResult` that carries only a warm start."""
     n = len(inputs)
     return MPCResult(
-        inputs=np.asarray(inputs, dtype=float), robots=np.zeros((n + 1, 2, 3)), markers=None,
-        p_t=None, states=np.asarray(states, dtype=float), costs={}, success=True, status="",
-        iterations=0, solve_time=0.0, objective=0.0, constraint_violation=0.0,
+        inputs=np.asarray(inputs, dtype=float),
+        robots=np.zeros((n + 1, 2, 3)),
+        markers=None,
+        p_t=None,
+        states=np.asarray(states, dtype=float),
+        costs={},
+        success=True,
+        status="",
+        iterations=0,
+        solve_time=0.0,
+        objective=0.0,
+        constraint_violation=0.0,
     )
 
 
 # ------------------------------------------------------------------------ recording
 
-_ENV_ARGS = ("robots", "q", "J", "p_t", "r_t", "obstacles", "alpha_theta", "steer_active",
-             "weights", "warm", "shift")
+_ENV_ARGS = (
+    "robots",
+    "q",
+    "J",
+    "p_t",
+    "r_t",
+    "obstacles",
+    "alpha_theta",
+    "steer_active",
+    "weights",
+    "warm",
+    "shift",
+)
 _TR_ARGS = ("robots", "p_t", "J_t", "T_z", "r_t", "obstacles", "weights", "warm", "shift")
 
 
@@ -140,7 +160,10 @@ def record(scenarios: Sequence[str | Path], seed: int = 0) -> list[RecordedProbl
     from tubeherd.runner import run_mission
 
     out: list[RecordedProblem] = []
-    originals = {EnvelopingProblem: EnvelopingProblem.solve, TransportProblem: TransportProblem.solve}
+    originals = {
+        EnvelopingProblem: EnvelopingProblem.solve,
+        TransportProblem: TransportProblem.solve,
+    }
     clock = {"t": 0.0}
 
     def wrap(cls, kind, names, name):  # noqa: ANN001, ANN202
@@ -149,11 +172,21 @@ def record(scenarios: Sequence[str | Path], seed: int = 0) -> list[RecordedProbl
         def solve(self, *args, **kwargs):  # noqa: ANN001, ANN202
             captured = _capture(kind, names, args, kwargs)
             res = orig(self, *args, **kwargs)
-            out.append(RecordedProblem(
-                kind, name, clock["t"], _setup(self), captured,
-                {"success": res.success, "iterations": res.iterations,
-                 "solve_time": res.solve_time, "objective": res.objective},
-            ))
+            out.append(
+                RecordedProblem(
+                    kind,
+                    name,
+                    clock["t"],
+                    _setup(self),
+                    captured,
+                    {
+                        "success": res.success,
+                        "iterations": res.iterations,
+                        "solve_time": res.solve_time,
+                        "objective": res.objective,
+                    },
+                )
+            )
             return res
 
         return solve
@@ -172,8 +205,9 @@ def record(scenarios: Sequence[str | Path], seed: int = 0) -> list[RecordedProbl
     return out
 
 
-def select(problems: Sequence[RecordedProblem], per_kind: int = 40,
-           seed: int = 0) -> list[RecordedProblem]:
+def select(
+    problems: Sequence[RecordedProblem], per_kind: int = 40, seed: int = 0
+) -> list[RecordedProblem]:
     """A spread of ``per_kind`` problems of each kind: about a third with obstacles,
     a third while the robots move fast, a third near steady state (the slowest)."""
     rng = np.random.default_rng(seed)
@@ -211,9 +245,16 @@ def save(problems: Sequence[RecordedProblem], path: str | Path) -> None:
     for i, p in enumerate(problems):
         if p.setup not in setups:
             setups.append(p.setup)
-        meta: dict[str, Any] = {"kind": p.kind, "scenario": p.scenario, "t": p.t,
-                                "setup": setups.index(p.setup), "recorded": p.recorded,
-                                "scalars": {}, "arrays": [], "obstacles": []}
+        meta: dict[str, Any] = {
+            "kind": p.kind,
+            "scenario": p.scenario,
+            "t": p.t,
+            "setup": setups.index(p.setup),
+            "recorded": p.recorded,
+            "scalars": {},
+            "arrays": [],
+            "obstacles": [],
+        }
         for k, v in p.args.items():
             if k == "obstacles":
                 meta["obstacles"] = [[float(w[0]), float(w[1]), b] for w, b in v]
@@ -225,8 +266,9 @@ def save(problems: Sequence[RecordedProblem], path: str | Path) -> None:
                 meta["scalars"][k] = v
         index.append(meta)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(path, __index__=np.array(json.dumps({"setups": setups, "problems": index})),
-                        **arrays)
+    np.savez_compressed(
+        path, __index__=np.array(json.dumps({"setups": setups, "problems": index})), **arrays
+    )
 
 
 def load(path: str | Path = DEFAULT_FIXTURE) -> list[RecordedProblem]:
@@ -239,8 +281,16 @@ def load(path: str | Path = DEFAULT_FIXTURE) -> list[RecordedProblem]:
             for k in meta["arrays"]:
                 args[k] = np.array(z[f"{i}/{k}"], dtype=float)
             args["obstacles"] = [(np.array(o[:2]), float(o[2])) for o in meta["obstacles"]]
-            out.append(RecordedProblem(meta["kind"], meta["scenario"], meta["t"],
-                                       index["setups"][meta["setup"]], args, meta["recorded"]))
+            out.append(
+                RecordedProblem(
+                    meta["kind"],
+                    meta["scenario"],
+                    meta["t"],
+                    index["setups"][meta["setup"]],
+                    args,
+                    meta["recorded"],
+                )
+            )
     return out
 
 
@@ -252,8 +302,9 @@ def build_problem(p: RecordedProblem, **kwargs: Any) -> EnvelopingProblem | Tran
     robots = Robots.model_validate(s["robots"])
     arena = Rect(*s["arena"])
     if p.kind == "envelop":
-        return EnvelopingProblem(ctrl, robots, arena, s["m"], n_obstacles=s["n_obstacles"],
-                                 dt=s["dt"], **kwargs)
+        return EnvelopingProblem(
+            ctrl, robots, arena, s["m"], n_obstacles=s["n_obstacles"], dt=s["dt"], **kwargs
+        )
     return TransportProblem(ctrl, robots, arena, n_obstacles=s["n_obstacles"], dt=s["dt"], **kwargs)
 
 

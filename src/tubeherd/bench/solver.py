@@ -65,8 +65,11 @@ class OptiProblem:
         nx = ref.nx
         X = opti.variable(nx, N + 1)
         U = opti.variable(4, N)
-        x_init = (np.concatenate([a["robots"].reshape(6), a["q"].reshape(-1)])
-                  if self.kind == "envelop" else np.concatenate([a["robots"].reshape(6), a["p_t"]]))
+        x_init = (
+            np.concatenate([a["robots"].reshape(6), a["q"].reshape(-1)])
+            if self.kind == "envelop"
+            else np.concatenate([a["robots"].reshape(6), a["p_t"]])
+        )
         opti.subject_to(X[:, 0] == x_init)
         if self.kind == "envelop":
             s = ctrl.envelop
@@ -86,8 +89,11 @@ class OptiProblem:
             nxt = []
             for i in range(2):
                 th = xk[3 * i + 2] + uk[2 * i + 1] * dt / 2
-                nxt += [xk[3 * i] + uk[2 * i] * dt * ca.cos(th),
-                        xk[3 * i + 1] + uk[2 * i] * dt * ca.sin(th), xk[3 * i + 2] + uk[2 * i + 1] * dt]
+                nxt += [
+                    xk[3 * i] + uk[2 * i] * dt * ca.cos(th),
+                    xk[3 * i + 1] + uk[2 * i] * dt * ca.sin(th),
+                    xk[3 * i + 2] + uk[2 * i + 1] * dt,
+                ]
             rob_next = ca.vertcat(*nxt)
             psi = ca.vertcat(xk[0], xk[1], xk[3], xk[4])
             psi_n = ca.vertcat(rob_next[0], rob_next[1], rob_next[3], rob_next[4])
@@ -115,7 +121,9 @@ class OptiProblem:
                 pts = [chi1] + [q[2 * j : 2 * j + 2] for j in range(m)] + [chi2]
                 obj += w["alpha_d"] * costs.F_d(costs.p_v(chi1, chi2, q), a["p_t"], s.K_d)
                 if a.get("steer_active"):
-                    obj += a["alpha_theta"] * costs.F_theta(chi1, chi2, q[2 * M : 2 * M + 2], a["p_t"])
+                    obj += a["alpha_theta"] * costs.F_theta(
+                        chi1, chi2, q[2 * M : 2 * M + 2], a["p_t"]
+                    )
                 obj += w["alpha_t"] * costs.F_t(chi1, chi2, q, a["p_t"], a["r_t"], r_e, s.k_t)
                 if planes:
                     obj += w["alpha_o"] * costs.F_o(pts, planes, s.safe_margin)
@@ -135,8 +143,11 @@ class OptiProblem:
             opti.set_initial(U, inp.T)
         else:
             opti.set_initial(X, np.tile(x_init, (N + 1, 1)).T)
-        opti.solver("ipopt", {"print_time": False, "error_on_fail": False},
-                    {"print_level": 0, "sb": "yes", "tol": self.tol, "max_iter": ctrl.max_iter})
+        opti.solver(
+            "ipopt",
+            {"print_time": False, "error_on_fail": False},
+            {"print_level": 0, "sb": "yes", "tol": self.tol, "max_iter": ctrl.max_iter},
+        )
         t0 = time.perf_counter()
         try:
             sol = opti.solve()
@@ -146,8 +157,12 @@ class OptiProblem:
             stats = opti.stats()
             f = float("nan")
         elapsed = time.perf_counter() - t0
-        return {"success": bool(stats.get("success", False)), "iterations": int(stats.get("iter_count", 0)),
-                "solve_time": elapsed, "objective": f}
+        return {
+            "success": bool(stats.get("success", False)),
+            "iterations": int(stats.get("iter_count", 0)),
+            "solve_time": elapsed,
+            "objective": f,
+        }
 
 
 class _Warm:
@@ -164,8 +179,12 @@ def _tubeherd(**kwargs: Any) -> Callable[[RecordedProblem, dict], dict]:
         if key not in cache:
             cache[key] = build_problem(p, **kwargs)
         r = cache[key].solve(**p.solve_kwargs())
-        return {"success": r.success, "iterations": r.iterations, "solve_time": r.solve_time,
-                "objective": r.objective}
+        return {
+            "success": r.success,
+            "iterations": r.iterations,
+            "solve_time": r.solve_time,
+            "objective": r.objective,
+        }
 
     return solve
 
@@ -210,8 +229,12 @@ def _pin_one_core() -> None:
             pass
 
 
-def bench_solver(problems: Sequence[RecordedProblem] | None = None, methods: Sequence[str] | None = None,
-                 quiet: bool = False, scaling: bool = True) -> dict[str, Any]:
+def bench_solver(
+    problems: Sequence[RecordedProblem] | None = None,
+    methods: Sequence[str] | None = None,
+    quiet: bool = False,
+    scaling: bool = True,
+) -> dict[str, Any]:
     """Solve every recorded problem with every method; the statistics per method and kind."""
     _pin_one_core()
     problems = list(load() if problems is None else problems)
@@ -225,13 +248,20 @@ def bench_solver(problems: Sequence[RecordedProblem] | None = None, methods: Seq
             solve(p, cache)
         for p in problems:
             rows[p.kind].append(solve(p, cache))
-        entry = {"name": name, **_stats(rows["envelop"] + rows["transport"]),
-                 "by_kind": {k: _stats(v) for k, v in rows.items() if v}}
+        entry = {
+            "name": name,
+            **_stats(rows["envelop"] + rows["transport"]),
+            "by_kind": {k: _stats(v) for k, v in rows.items() if v},
+        }
         out_methods.append(entry)
         if not quiet:
             _print_row(entry)
-    result: dict[str, Any] = {"methods": out_methods, "default": DEFAULT, "baseline": BASELINE,
-                              "problems": len(problems)}
+    result: dict[str, Any] = {
+        "methods": out_methods,
+        "default": DEFAULT,
+        "baseline": BASELINE,
+        "problems": len(problems),
+    }
     base = next((m for m in out_methods if m["name"] == BASELINE), None)
     dflt = next((m for m in out_methods if m["name"] == DEFAULT), None)
     if base and dflt:
@@ -242,18 +272,28 @@ def bench_solver(problems: Sequence[RecordedProblem] | None = None, methods: Seq
 
 
 def _print_row(e: dict) -> None:
-    print(f"{e['name']:22s} all       median {e['median_ms']:8.2f}  p95 {e['p95_ms']:8.2f}  "
-          f"p99 {e['p99_ms']:8.2f}  max {e['max_ms']:8.2f} ms  it {e['iterations_median']:5.1f}  "
-          f"failures {e['failures']}/{e['n']}", flush=True)
+    print(
+        f"{e['name']:22s} all       median {e['median_ms']:8.2f}  p95 {e['p95_ms']:8.2f}  "
+        f"p99 {e['p99_ms']:8.2f}  max {e['max_ms']:8.2f} ms  it {e['iterations_median']:5.1f}  "
+        f"failures {e['failures']}/{e['n']}",
+        flush=True,
+    )
     for k, s in e["by_kind"].items():
-        print(f"{'':22s} {k:9s} median {s['median_ms']:8.2f}  p95 {s['p95_ms']:8.2f}  "
-              f"p99 {s['p99_ms']:8.2f}  max {s['max_ms']:8.2f} ms  it {s['iterations_median']:5.1f}  "
-              f"failures {s['failures']}/{s['n']}  (converged: median {s['converged_median_ms']:.2f}, "
-              f"p99 {s['converged_p99_ms']:.2f})", flush=True)
+        print(
+            f"{'':22s} {k:9s} median {s['median_ms']:8.2f}  p95 {s['p95_ms']:8.2f}  "
+            f"p99 {s['p99_ms']:8.2f}  max {s['max_ms']:8.2f} ms  it {s['iterations_median']:5.1f}  "
+            f"failures {s['failures']}/{s['n']}  (converged: median {s['converged_median_ms']:.2f}, "
+            f"p99 {s['converged_p99_ms']:.2f})",
+            flush=True,
+        )
 
 
-def scaling_table(ms: Sequence[int] = (3, 5, 9, 15), Ns: Sequence[int] = (15, 30, 60),
-                  repeats: int = 5, quiet: bool = False) -> list[dict[str, Any]]:
+def scaling_table(
+    ms: Sequence[int] = (3, 5, 9, 15),
+    Ns: Sequence[int] = (15, 30, 60),
+    repeats: int = 5,
+    quiet: bool = False,
+) -> list[dict[str, Any]]:
     """Median fatrop solve time (cold start, synthetic state: robots 0.2 m apart, the
     tube a bulge, the object 0.3 m ahead, one obstacle hyperplane) per (m, N)."""
     from tubeherd.config import Controller, Robots
@@ -271,8 +311,13 @@ def scaling_table(ms: Sequence[int] = (3, 5, 9, 15), Ns: Sequence[int] = (15, 30
         q = q + np.array([0.0, -0.09]) * np.sin(np.pi * s)[:, None]
         for N in Ns:
             ctrl = Controller(horizon=N)
-            P = EnvelopingProblem(ctrl, Robots(initial=((0.8, 0.25, 1.57), (0.6, 0.25, 1.57))),
-                                  Rect(0.015, 0.015, 1.385, 0.785), m, n_obstacles=1)
+            P = EnvelopingProblem(
+                ctrl,
+                Robots(initial=((0.8, 0.25, 1.57), (0.6, 0.25, 1.57))),
+                Rect(0.015, 0.015, 1.385, 0.785),
+                m,
+                n_obstacles=1,
+            )
             w = np.array([-20.0, 0.0])
             obstacles = [(w, -1.0 + 20.0 * 1.0)]  # H_- at x = 1.0
             ts, its, ok = [], [], 0
@@ -281,14 +326,22 @@ def scaling_table(ms: Sequence[int] = (3, 5, 9, 15), Ns: Sequence[int] = (15, 30
                 ts.append(1e3 * r.solve_time)
                 its.append(r.iterations)
                 ok += r.success
-            row = {"m": m, "N": N, "median_ms": float(np.median(ts)),
-                   "iterations": float(np.median(its)), "ms_per_iteration": float(np.median(ts) / max(np.median(its), 1)),
-                   "converged": ok, "repeats": repeats}
+            row = {
+                "m": m,
+                "N": N,
+                "median_ms": float(np.median(ts)),
+                "iterations": float(np.median(its)),
+                "ms_per_iteration": float(np.median(ts) / max(np.median(its), 1)),
+                "converged": ok,
+                "repeats": repeats,
+            }
             rows.append(row)
     if not quiet:
         print("\nscaling (tubeherd-fatrop, cold start, synthetic enveloping state, one obstacle)")
         print("   m    N   median ms   iterations   ms/iteration")
         for r in rows:
-            print(f"{r['m']:4d} {r['N']:4d} {r['median_ms']:11.2f} {r['iterations']:12.0f} "
-                  f"{r['ms_per_iteration']:14.3f}")
+            print(
+                f"{r['m']:4d} {r['N']:4d} {r['median_ms']:11.2f} {r['iterations']:12.0f} "
+                f"{r['ms_per_iteration']:14.3f}"
+            )
     return rows

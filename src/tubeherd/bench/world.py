@@ -69,12 +69,20 @@ def bench_world(runs: int = 5, seconds: float = 15.0, quiet: bool = False) -> di
         "truth_ms": statistics.median(truth_ms),
     }
     if not quiet:
-        print(f"world benchmark: {sc.name}, {runs} runs x {result['simulated_s_per_run']:.1f} s "
-              f"simulated, timestep {sc.simulation.timestep * 1e3:.0f} ms, one core")
-        print(f"  World.step + observe : {result['real_time_factor']:6.1f}x real time (median; "
-              f"min {min(rtf):.1f}x)")
-        print(f"  bare mujoco.mj_step  : {result['real_time_factor_bare_mujoco']:6.1f}x real time "
-              f"(baseline, same run)")
-        print(f"  tubeherd overhead    : {100 * result['overhead_fraction']:5.1f} % of the step time")
+        print(
+            f"world benchmark: {sc.name}, {runs} runs x {result['simulated_s_per_run']:.1f} s "
+            f"simulated, timestep {sc.simulation.timestep * 1e3:.0f} ms, one core"
+        )
+        print(
+            f"  World.step + observe : {result['real_time_factor']:6.1f}x real time (median; "
+            f"min {min(rtf):.1f}x)"
+        )
+        print(
+            f"  bare mujoco.mj_step  : {result['real_time_factor_bare_mujoco']:6.1f}x real time "
+            f"(baseline, same run)"
+        )
+        print(
+            f"  tubeherd overhead    : {100 * result['overhead_fraction']:5.1f} % of the step time"
+        )
         print(f"  World.truth()        : {result['truth_ms']:6.2f} ms a call")
     return {k: (float(v) if isinstance(v, np.floating) else v) for k, v in result.items()}

@@ -244,8 +244,10 @@ class _MPCController:
         return np.array(u, dtype=float)
 
     def _due(self) -> bool:
-        return self._plan is None or self._plan_index >= self.N_s or self._plan_index >= len(
-            self._plan.inputs
+        return (
+            self._plan is None
+            or self._plan_index >= self.N_s
+            or self._plan_index >= len(self._plan.inputs)
         )
 
 
@@ -306,10 +308,17 @@ class EnvelopingController(_MPCController):
 
             def solve(weights):  # noqa: ANN001, ANN202
                 return self.problem.solve(
-                    obs.robots, q, J, p_t, r_t + s.object_margin, obstacles,
+                    obs.robots,
+                    q,
+                    J,
+                    p_t,
+                    r_t + s.object_margin,
+                    obstacles,
                     alpha_theta=a_theta if weights is None else 0.0,
-                    steer_active=steer and weights is None, weights=weights,
-                    warm=self._plan, shift=self._plan_index,
+                    steer_active=steer and weights is None,
+                    weights=weights,
+                    warm=self._plan,
+                    shift=self._plan_index,
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)
@@ -318,9 +327,19 @@ class EnvelopingController(_MPCController):
         if self._plan is not None and self._plan_index < len(self._plan.markers):
             next_pred = self._plan.markers[self._plan_index]
         self.last = StepRecord(
-            command=u, solved=solved, result=res, fallback=fallback, p_t=p_t, r_t=r_t,
-            distance=distance, theta=theta, alpha_theta=a_theta, steer_active=steer,
-            n_obstacles=n_obs, predicted=next_pred, excitation=self.estimator.excitation,
+            command=u,
+            solved=solved,
+            result=res,
+            fallback=fallback,
+            p_t=p_t,
+            r_t=r_t,
+            distance=distance,
+            theta=theta,
+            alpha_theta=a_theta,
+            steer_active=steer,
+            n_obstacles=n_obs,
+            predicted=next_pred,
+            excitation=self.estimator.excitation,
         )
         return u
 
@@ -362,8 +381,15 @@ class TransportController(_MPCController):
 
             def solve(weights):  # noqa: ANN001, ANN202
                 return self.problem.solve(
-                    obs.robots, p_t, J_t, T_z, r_t, obstacles, weights=weights,
-                    warm=self._plan, shift=self._plan_index,
+                    obs.robots,
+                    p_t,
+                    J_t,
+                    T_z,
+                    r_t,
+                    obstacles,
+                    weights=weights,
+                    warm=self._plan,
+                    shift=self._plan_index,
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)
@@ -372,9 +398,18 @@ class TransportController(_MPCController):
         if self._plan is not None and self._plan_index < len(self._plan.p_t):
             next_pred = self._plan.p_t[self._plan_index]
         self.last = StepRecord(
-            command=u, solved=solved, result=res, fallback=fallback, p_t=p_t, r_t=r_t,
-            distance=float(np.linalg.norm(p_t - T_z)), theta=theta, alpha_theta=0.0,
-            steer_active=False, n_obstacles=n_obs, predicted=next_pred,
+            command=u,
+            solved=solved,
+            result=res,
+            fallback=fallback,
+            p_t=p_t,
+            r_t=r_t,
+            distance=float(np.linalg.norm(p_t - T_z)),
+            theta=theta,
+            alpha_theta=0.0,
+            steer_active=False,
+            n_obstacles=n_obs,
+            predicted=next_pred,
             excitation=self.estimator.excitation,
         )
         return u
@@ -388,7 +423,9 @@ def object_in_loop(obs: Observation, p_t: np.ndarray, r_t: float) -> bool:
     return point_polygon_distance(p_t, hull) <= r_t
 
 
-def _obstacle_feedback(points: np.ndarray, obs: Observation, scenario: Scenario, slots: int) -> list:
+def _obstacle_feedback(
+    points: np.ndarray, obs: Observation, scenario: Scenario, slots: int
+) -> list:
     c = scenario.controller
     if not obs.obstacles or slots == 0:
         return []

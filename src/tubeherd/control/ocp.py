@@ -295,8 +295,9 @@ class _MultipleShootingProblem:
         vg = ca.vertcat
         F0 = ca.Function("stage0", [X[0], U[0], X[1], P], [vg(*stage_g[0]), stage_f[0]])
         Fk = ca.Function("stage", [X[1], U[1], X[2], P], [vg(*stage_g[1]), stage_f[1]])
-        FN = ca.Function("stageN", [X[N], P], [vg(*stage_g[N]) if stage_g[N] else ca.SX(0, 1),
-                                               stage_f[N]])
+        FN = ca.Function(
+            "stageN", [X[N], P], [vg(*stage_g[N]) if stage_g[N] else ca.SX(0, 1), stage_f[N]]
+        )
         w = ca.MX.sym("w", self._n_w)
         p = ca.MX.sym("p", P.numel())
         W = ca.reshape(w[: N * (nx + nu)], nx + nu, N)
@@ -532,8 +533,12 @@ def _warn_no_compiler() -> bool:
 
     from tubeherd.control.jit import JITUnavailableWarning
 
-    warnings.warn("no C compiler found (set $CC or install gcc): the MPC uses interpreted "
-                  "CasADi functions, about 5-10x slower", JITUnavailableWarning, stacklevel=4)
+    warnings.warn(
+        "no C compiler found (set $CC or install gcc): the MPC uses interpreted "
+        "CasADi functions, about 5-10x slower",
+        JITUnavailableWarning,
+        stacklevel=4,
+    )
     return False
 
 

@@ -16,7 +16,9 @@ DEMO_DRIVE: tuple[tuple[float, tuple[float, float, float, float]], ...] = (
 )
 
 
-def scripted_command(t: float, legs: Sequence[tuple[float, Sequence[float]]] = DEMO_DRIVE) -> np.ndarray:
+def scripted_command(
+    t: float, legs: Sequence[tuple[float, Sequence[float]]] = DEMO_DRIVE
+) -> np.ndarray:
     """The command of the leg that contains time ``t`` (zero after the last leg)."""
     start = 0.0
     for duration, u in legs:

@@ -140,7 +140,9 @@ def build(sc: Scenario) -> ModelLayout:
         geoms = []
         for p_i, part in enumerate(parts):
             hz = obj.height / 2
-            verts = np.vstack([np.c_[part, -hz * np.ones(len(part))], np.c_[part, hz * np.ones(len(part))]])
+            verts = np.vstack(
+                [np.c_[part, -hz * np.ones(len(part))], np.c_[part, hz * np.ones(len(part))]]
+            )
             mesh = f"object_{k}_{p_i}"
             assets.append(f'<mesh name="{mesh}" vertex="{_f(*verts.ravel())}"/>')
             geoms.append(
@@ -229,4 +231,3 @@ def node_damping(sc: Scenario) -> float:
 
 def _escape(s: str) -> str:
     return s.replace("&", "&amp;").replace('"', "&quot;").replace("<", "&lt;")
-

@@ -82,11 +82,17 @@ class World:
 
         name2id = mujoco.mj_name2id
         self._robot_q = [
-            [m.jnt_qposadr[name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"robot{i}_{a}")] for a in "x y yaw".split()]
+            [
+                m.jnt_qposadr[name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"robot{i}_{a}")]
+                for a in "x y yaw".split()
+            ]
             for i in (1, 2)
         ]
         self._robot_v = [
-            [m.jnt_dofadr[name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"robot{i}_{a}")] for a in "x y yaw".split()]
+            [
+                m.jnt_dofadr[name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"robot{i}_{a}")]
+                for a in "x y yaw".split()
+            ]
             for i in (1, 2)
         ]
         self._robot_rest = np.array([self.layout.tube_origin, self.layout.robot2_rest])
@@ -99,7 +105,8 @@ class World:
             m.dof_damping[dof : dof + 2] = node_damping(scenario)
         self._node_rest = np.array([m.body_pos[b][:2] for b in self._nodes])
         self._objects = [
-            name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"object_{k}") for k in range(len(scenario.objects))
+            name2id(m, mujoco.mjtObj.mjOBJ_BODY, f"object_{k}")
+            for k in range(len(scenario.objects))
         ]
         self._actuators = [
             name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"robot{i}_{a}")
@@ -113,11 +120,15 @@ class World:
             name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
             kind = name.split("_")[0].rstrip("12")
             self._geom_code[g] = _CATS.index(kind) if kind in _CATS else 0
-        self._robot_lateral_idx = [(v[0], v[1], q[2]) for v, q in zip(self._robot_v, self._robot_q, strict=True)]
+        self._robot_lateral_idx = [
+            (v[0], v[1], q[2]) for v, q in zip(self._robot_v, self._robot_q, strict=True)
+        ]
 
         # Observed geometry: obstacle corners (static) and object outline samples (local).
         self._obstacles = tuple(np.asarray(p, dtype=float) for p in self.layout.obstacle_pieces)
-        self._outline_local = [_sample_outline(_object_local(o), sim.outline_spacing) for o in scenario.objects]
+        self._outline_local = [
+            _sample_outline(_object_local(o), sim.outline_spacing) for o in scenario.objects
+        ]
         self._pieces_local = self.layout.object_pieces
         self._rng = np.random.default_rng(0)
         self._warnings = np.zeros(len(self.data.warning), dtype=int)
@@ -206,14 +217,21 @@ class World:
         r_e, r_tube = self._robot_radius, self._tube_radius
         arena = self.scenario.arena
 
-        def clear(line: np.ndarray, pieces: list[np.ndarray] | tuple[np.ndarray, ...], r: float) -> float:
+        def clear(
+            line: np.ndarray, pieces: list[np.ndarray] | tuple[np.ndarray, ...], r: float
+        ) -> float:
             if not len(pieces):
                 return math.inf
             return max(min(polyline_polygon_distance(line, p) for p in pieces) - r, 0.0)
 
         def wall_clear(points: np.ndarray, radius: float) -> float:
             gaps = np.minimum.reduce(
-                [points[:, 0], arena.width - points[:, 0], points[:, 1], arena.height - points[:, 1]]
+                [
+                    points[:, 0],
+                    arena.width - points[:, 0],
+                    points[:, 1],
+                    arena.height - points[:, 1],
+                ]
             )
             return max(float(gaps.min()) - radius, 0.0)
 
@@ -356,4 +374,6 @@ def _resample_polyline(nodes: np.ndarray, m: int) -> np.ndarray:
     seg = np.linalg.norm(np.diff(nodes, axis=0), axis=1)
     s = np.r_[0.0, np.cumsum(seg)]
     targets = s[-1] * np.arange(1, m + 1) / (m + 1)
-    return np.stack([np.interp(targets, s, nodes[:, 0]), np.interp(targets, s, nodes[:, 1])], axis=1)
+    return np.stack(
+        [np.interp(targets, s, nodes[:, 0]), np.interp(targets, s, nodes[:, 1])], axis=1
+    )
