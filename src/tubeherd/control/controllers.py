@@ -243,6 +243,11 @@ class _MPCController:
         self._plan_index += 1
         return np.array(u, dtype=float)
 
+    def _plan_ahead(self, name: str) -> np.ndarray | None:
+        """The current plan's prediction (``markers`` or ``p_t``) for the next period."""
+        seq = None if self._plan is None else getattr(self._plan, name)
+        return None if seq is None or self._plan_index >= len(seq) else seq[self._plan_index]
+
     def _due(self) -> bool:
         return (
             self._plan is None
@@ -282,9 +287,7 @@ class EnvelopingController(_MPCController):
     def step(self, obs: Observation) -> np.ndarray:
         """The command for the next control period."""
         s, m = self.settings, self.m
-        predicted = None
-        if self._plan is not None and self._plan_index < len(self._plan.markers):
-            predicted = self._plan.markers[self._plan_index]
+        predicted = self._plan_ahead("markers")
         q = fill_markers(obs.markers, obs.chi, predicted)
         self._learn(obs, obs.markers.reshape(-1))
         p_t, r_t = object_circle(obs)
@@ -323,9 +326,7 @@ class EnvelopingController(_MPCController):
 
             res, fallback = self._solve_with_fallbacks(solve)
         u = self._next_input(res, fallback)
-        next_pred = None
-        if self._plan is not None and self._plan_index < len(self._plan.markers):
-            next_pred = self._plan.markers[self._plan_index]
+        next_pred = self._plan_ahead("markers")
         self.last = StepRecord(
             command=u,
             solved=solved,
@@ -394,9 +395,7 @@ class TransportController(_MPCController):
 
             res, fallback = self._solve_with_fallbacks(solve)
         u = self._next_input(res, fallback)
-        next_pred = None
-        if self._plan is not None and self._plan_index < len(self._plan.p_t):
-            next_pred = self._plan.p_t[self._plan_index]
+        next_pred = self._plan_ahead("p_t")
         self.last = StepRecord(
             command=u,
             solved=solved,
