@@ -576,27 +576,20 @@ def _legend_handles(obs: Observation, palette: Palette) -> list:
             markeredgecolor=_darker(palette.marker, 0.55),
             label="tube, markers",
         ),
-        Line2D(
-            [],
-            [],
-            linestyle="none",
-            marker="o",
-            markersize=7,
-            markerfacecolor=palette.robot1,
-            markeredgecolor=_darker(palette.robot1, 0.55),
-            label="robot 1",
-        ),
-        Line2D(
-            [],
-            [],
-            linestyle="none",
-            marker="o",
-            markersize=7,
-            markerfacecolor=palette.robot2,
-            markeredgecolor=_darker(palette.robot2, 0.55),
-            label="robot 2",
-        ),
     ]
+    for i, color in ((1, palette.robot1), (2, palette.robot2)):
+        handles.append(
+            Line2D(
+                [],
+                [],
+                linestyle="none",
+                marker="o",
+                markersize=7,
+                markerfacecolor=color,
+                markeredgecolor=_darker(color, 0.55),
+                label=f"robot {i}",
+            )
+        )
     return handles
 
 

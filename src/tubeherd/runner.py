@@ -35,7 +35,7 @@ from tubeherd.control.controllers import (
     object_circle,
     object_in_loop,
 )
-from tubeherd.sim import SimulationDiverged, World
+from tubeherd.sim import GroundTruth, SimulationDiverged, World
 from tubeherd.types import Observation
 
 LOG_NAME = "run.jsonl"
@@ -86,6 +86,37 @@ class Supervisor:
         self.transitions.append(Transition(t, self.stage, target, reason))
         self.stage = target
         self._outside = 0
+
+
+@dataclass
+class Tally:
+    """What a run accumulates from the ground truth and the predictions for its summary."""
+
+    stage_time: dict[str, float] = field(
+        default_factory=lambda: dict.fromkeys(("envelop", "transport"), 0.0)
+    )
+    min_clear: dict[str, float] = field(
+        default_factory=lambda: dict.fromkeys(("object_envelop", "obstacle", "wall"), math.inf)
+    )
+    object_contact_envelop: bool = False
+    d_range: list[float] = field(default_factory=lambda: [math.inf, -math.inf])
+    tube_err: list[float] = field(default_factory=list)
+    obj_err: list[float] = field(default_factory=list)
+    env_errors: tuple[float, float] | None = None  # (||p_v - p_t||, theta), last enveloping
+
+    def record(self, stage: str, obs: Observation, truth: GroundTruth, period: float) -> None:
+        """One control period in ``stage``: clearances, contacts, robot distance, time."""
+        c, mc = truth.clearance, self.min_clear
+        if stage == "envelop":
+            mc["object_envelop"] = min(mc["object_envelop"], c["tube_object"], c["robot_object"])
+            self.object_contact_envelop |= (
+                truth.contacts["tube_object"] or truth.contacts["robot_object"]
+            )
+        mc["obstacle"] = min(mc["obstacle"], c["tube_obstacle"], c["robot_obstacle"])
+        mc["wall"] = min(mc["wall"], c["tube_wall"], c["robot_wall"])
+        d = float(np.linalg.norm(obs.chi[0] - obs.chi[1]))
+        self.d_range = [min(self.d_range[0], d), max(self.d_range[1], d)]
+        self.stage_time[stage] += period
 
 
 def _jsonable(x: Any) -> Any:
@@ -201,20 +232,15 @@ def run_mission(
             }
         )
     outcome, reason = "timeout", f"time limit {sim.time_limit} s reached"
-    stage_time = dict.fromkeys(("envelop", "transport"), 0.0)
-    min_clear = {"object_envelop": math.inf, "obstacle": math.inf, "wall": math.inf}
-    object_contact_envelop = False
-    tube_err, obj_err = [], []
+    tally = Tally()
     prev_pred: tuple[str, np.ndarray] | None = None
-    env_errors: tuple[float, float] | None = None  # (||p_v - p_t||, theta) when enveloping last ran
-    d_range = [math.inf, -math.inf]
     try:
         while True:
             truth = world.truth()
             enveloped = False
             if sup.stage == "envelop":
-                env_errors = envelop.errors(obs)
-                enveloped = envelop.done(*env_errors)
+                tally.env_errors = envelop.errors(obs)
+                enveloped = envelop.done(*tally.env_errors)
             stage_before = sup.stage
             stage = sup.update(obs, enveloped)
             if stage != stage_before and stage == "transport":
@@ -227,10 +253,10 @@ def run_mission(
                 kind, pred = prev_pred
                 if kind == "envelop" and np.all(np.isfinite(obs.markers)):
                     pe_tube = float(np.linalg.norm(pred - obs.markers, axis=1).sum())
-                    tube_err.append(pe_tube)
+                    tally.tube_err.append(pe_tube)
                 elif kind == "transport":
                     pe_obj = pred - object_circle(obs)[0]
-                    obj_err.append(float(np.linalg.norm(pe_obj)))
+                    tally.obj_err.append(float(np.linalg.norm(pe_obj)))
             if stage in ("done", "delivered"):
                 outcome = "delivered" if stage == "delivered" else "enveloped"
                 reason = sup.transitions[-1].reason
@@ -251,28 +277,9 @@ def run_mission(
             ctrl = envelop if stage == "envelop" else transport
             u = ctrl.step(obs)
             rec = ctrl.last
-            if stage == "envelop":
-                min_clear["object_envelop"] = min(
-                    min_clear["object_envelop"],
-                    truth.clearance["tube_object"],
-                    truth.clearance["robot_object"],
-                )
-                object_contact_envelop |= (
-                    truth.contacts["tube_object"] or truth.contacts["robot_object"]
-                )
-            min_clear["obstacle"] = min(
-                min_clear["obstacle"],
-                truth.clearance["tube_obstacle"],
-                truth.clearance["robot_obstacle"],
-            )
-            min_clear["wall"] = min(
-                min_clear["wall"], truth.clearance["tube_wall"], truth.clearance["robot_wall"]
-            )
-            d = float(np.linalg.norm(obs.chi[0] - obs.chi[1]))
-            d_range = [min(d_range[0], d), max(d_range[1], d)]
+            tally.record(stage, obs, truth, sim.control_period)
             _log_step(log, obs, stage, u, rec, truth, pe_tube, pe_obj)
             prev_pred = (stage, rec.predicted) if rec.predicted is not None else None
-            stage_time[stage] += sim.control_period
             if progress:
                 progress(stage, obs.t)
             obs = world.step(u)
@@ -281,27 +288,18 @@ def run_mission(
     finally:
         world.close()
     stats = envelop.stats.merge(transport.stats)
-    p_t, r_t = object_circle(obs)
     summary = _summary(
         scenario,
         scenario_path,
         seed,
+        until,
         outcome,
         reason,
         sup,
-        stage_time,
         obs,
-        p_t,
-        r_t,
-        env_errors,
-        min_clear,
-        object_contact_envelop,
+        tally,
         stats,
-        tube_err,
-        obj_err,
-        d_range,
         time.perf_counter() - wall0,
-        until,
     )
     if log:
         log.write({"type": "end", "summary": summary})
@@ -358,25 +356,20 @@ def _log_step(log: RunLog | None, obs, stage, u, rec, truth, pe_tube, pe_obj) ->
 
 def _summary(
     sc: Scenario,
-    path,
-    seed,
-    outcome,
-    reason,
-    sup,
-    stage_time,
-    obs,
-    p_t,
-    r_t,
-    env_errors,  # noqa: ANN001
-    min_clear,
-    contact_env,
+    path: str,
+    seed: int,
+    until: str,
+    outcome: str,
+    reason: str,
+    sup: Supervisor,
+    obs: Observation,
+    tally: Tally,
     stats: SolverStats,
-    tube_err,
-    obj_err,
-    d_range,
-    wall,
-    until,
-):
+    wall: float,
+) -> dict[str, Any]:
+    """summary.json: the design note's keys and more (see the README)."""
+    p_t, _ = object_circle(obs)
+    stage_time, min_clear, env_errors = tally.stage_time, tally.min_clear, tally.env_errors
     ms = [1e3 * t for t in stats.solve_times]
     rz = obs.receptacle
     whole_inside = bool(all(rz.contains(o).all() for o in obs.objects))
@@ -404,7 +397,7 @@ def _summary(
             "final_distance_m": env_errors[0] if env_errors else None,
             "final_theta_rad": env_errors[1] if env_errors else None,
             "min_object_clearance_m": min_clear["object_envelop"],
-            "object_contact": contact_env,
+            "object_contact": tally.object_contact_envelop,
         },
         "transport": {
             "object_final_xy": p_t,
@@ -412,7 +405,7 @@ def _summary(
             "whole_object_in_receptacle": whole_inside,
         },
         "clearance": {"min_obstacle_m": min_clear["obstacle"], "min_wall_m": min_clear["wall"]},
-        "robot_distance_m": {"min": d_range[0], "max": d_range[1]},
+        "robot_distance_m": {"min": tally.d_range[0], "max": tally.d_range[1]},
         "solver": {
             "n_solves": stats.n_solves,
             "median_ms": _percentile(ms, 50),
@@ -428,9 +421,9 @@ def _summary(
             "safe_stops": stats.safe_stops,
         },
         "prediction_error": {
-            "tube_sum_m_p50": _percentile(tube_err, 50),
-            "tube_sum_m_p95": _percentile(tube_err, 95),
-            "object_m_p50": _percentile(obj_err, 50),
-            "object_m_p95": _percentile(obj_err, 95),
+            "tube_sum_m_p50": _percentile(tally.tube_err, 50),
+            "tube_sum_m_p95": _percentile(tally.tube_err, 95),
+            "object_m_p50": _percentile(tally.obj_err, 50),
+            "object_m_p95": _percentile(tally.obj_err, 95),
         },
     }
