@@ -188,3 +188,41 @@ def test_symbolic_and_numpy_obstacle_terms_agree():
         rho0, eta = 0.4, 2 * 0.4**2
         f_apf = float(costs.F_apf(points, [list(closest[0])], [1.0], eta, rho0))
         assert f_apf == pytest.approx(avoidance.apf_potential(system, closest, rho0, eta), rel=1e-9)
+
+
+# ------------------------------------------------- least-squares residuals of the terms
+
+
+def _f(x) -> float:
+    return float(ca.DM(x))
+
+
+def _sq(rs) -> float:
+    return sum(float(ca.sumsqr(ca.DM(r))) for r in rs)
+
+
+def test_residuals_square_to_the_terms():
+    """Each residual's square is its term (plus 1 for the steer term), on random points."""
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        chi1, chi2, q_M, p_t = (rng.uniform(0, 1, 2) for _ in range(4))
+        q = rng.uniform(0, 1, 6)
+        th = costs.F_theta(chi1, chi2, q_M, p_t)
+        # equal up to the eps = 1e-12 that both add inside their norms
+        assert _sq([costs.r_theta(chi1, chi2, q_M, p_t)]) == pytest.approx(_f(th) + 1, abs=1e-9)
+        r_t, r_e, k_t = rng.uniform(0.02, 0.6), 0.04, rng.uniform(0.5, 2)
+        F_t = _f(costs.F_t(chi1, chi2, q, p_t, r_t, r_e, k_t))
+        assert _sq(costs.r_t(chi1, chi2, q, p_t, r_t, r_e, k_t)) == pytest.approx(F_t, rel=1e-12)
+        w, b = rng.normal(size=2) * 10, rng.normal() * 5
+        planes = [(w, b, 1.0), (-w, -b, 0.0)]
+        pts = [chi1, chi2, q_M]
+        F_o = _f(costs.F_o(pts, planes, 0.05))
+        assert _sq(costs.r_o(pts, planes, 0.05)) == pytest.approx(F_o, rel=1e-12, abs=1e-15)
+        eta, rho0 = rng.uniform(0.001, 0.01), rng.uniform(0.05, 0.5)
+        apf = _f(costs.F_apf([chi1], [[q_M]], [1.0], eta, rho0))
+        assert _sq([costs.r_apf(chi1, q_M, eta, rho0)]) == pytest.approx(apf, rel=1e-12)
+
+
+@pytest.mark.parametrize("d", [-0.02, 0.0, 0.01, 0.025, 0.049, 0.05, 0.08])
+def test_r_h_squares_to_F_h_in_every_region(d):
+    assert _f(costs.r_h(d, 0.05)) ** 2 == pytest.approx(_f(costs.F_h(d, 0.05)), abs=1e-14)

@@ -36,6 +36,12 @@ __all__ = [
     "F_h",
     "F_o",
     "F_apf",
+    "r_theta",
+    "r_t_point",
+    "r_h",
+    "r_apf",
+    "r_t",
+    "r_o",
     "grad_F_theta",
     "grad_F_d",
     "alpha_theta",
@@ -255,6 +261,66 @@ def F_apf(points: Sequence, closest: Sequence, active: Sequence, eta, rho0, eps:
             s = s + ca.if_else(rho < rho0, 0.5 * eta * (1.0 / rho - 1.0 / rho0) ** 2, 0.0)
         total = total + a_k * s
     return total
+
+
+# ------------------------------------------------------------ least-squares residuals
+#
+# Every term of (7a) and (22a) is, up to a constant, a squared residual; the
+# Gauss-Newton SQP (tubeherd.control.sqp) minimises the sum of squares. Each
+# residual r below satisfies r^T r = term + constant (tested):
+
+
+def r_theta(chi1, chi2, q_M, p_t, eps: float = 1e-12):
+    """Residual of the steer term: ||r||^2 = 1 - cos(theta) = F_theta + 1.
+
+    r = (z_1 - z_2) / sqrt(2) with z_1, z_2 the unit vectors of r_1 = p_t - q_M
+    and r_2 of eq. (10), since ||z_1 - z_2||^2 = 2 - 2 z_1.z_2.
+    """
+    r_1 = _vec(p_t) - _vec(q_M)
+    r_2 = r2(chi1, chi2)
+    return (r_1 / _norm(r_1, eps) - r_2 / _norm(r_2, eps)) / np.sqrt(2.0)
+
+
+def r_t_point(h, p_t, r0, k_t, eps: float = 1e-12):
+    """Residual of eq. (15): r^2 = F_t^d, r = sqrt(k_t / 2) (1/r0 - 1/||h - p_t||) inside r0."""
+    rho = _norm(_vec(h) - _vec(p_t), eps)
+    return ca.if_else(rho < r0, np.sqrt(0.5 * k_t) * (1.0 / r0 - 1.0 / rho), 0.0)
+
+
+def r_h(d, d_min):
+    """Residual of eq. (20): r^2 = F_h, since 1 + cos(pi d / d_min) = 2 cos^2(pi d / (2 d_min)).
+
+    sqrt(2) for d <= 0 (the held maximum of :func:`F_h`), 0 for d >= d_min.
+    """
+    bump = np.sqrt(2.0) * ca.cos(np.pi * d / (2.0 * d_min))
+    return ca.if_else(d <= 0, np.sqrt(2.0), ca.if_else(d < d_min, bump, 0.0))
+
+
+def r_apf(h, o, eta, rho0, eps: float = 1e-12):
+    """Residual of the APF baseline: r^2 = 0.5 eta (1/rho - 1/rho0)^2 inside rho0 (:func:`F_apf`)."""
+    rho = _norm(_vec(h) - _vec(o), eps)
+    return ca.if_else(rho < rho0, np.sqrt(0.5 * eta) * (1.0 / rho - 1.0 / rho0), 0.0)
+
+
+def r_t(chi1, chi2, q, p_t, r_t, r_e, k_t, eps: float = 1e-12) -> list:
+    """Residuals of eq. (14), one per robot and marker: their squares sum to :func:`F_t`."""
+    return [
+        r_t_point(chi1, p_t, r_t + r_e, k_t, eps),
+        r_t_point(chi2, p_t, r_t + r_e, k_t, eps),
+        *(r_t_point(qj, p_t, r_t, k_t, eps) for qj in _points(q)),
+    ]
+
+
+def r_o(points: Sequence, hyperplanes: Sequence, d_min) -> list:
+    """Residuals of eqs. (19) and (24), one per point and hyperplane: squares sum to :func:`F_o`.
+
+    ``active`` (0 or 1) scales each hyperplane's residuals as sqrt(active).
+    """
+    return [
+        ca.sqrt(active) * r_h(d_hyperplane(h, w, b), d_min)
+        for w, b, active in hyperplanes
+        for h in points
+    ]
 
 
 # ------------------------------------------------------------- weight rule (11)-(13)
