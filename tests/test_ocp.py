@@ -1,4 +1,5 @@
-"""The enveloping (7) and transport (22) MPC problems, solved with fatrop and IPOPT."""
+"""The enveloping (7) and transport (22) MPC problems, solved with fatrop, IPOPT and the
+condensed Gauss-Newton SQP (interpreted here; its compiled form in test_solver_speed_features)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from tubeherd.types import Rect
 M_MARKERS = 3
 TOL = 1e-6
 ARENA = Rect(0.0, 0.0, 1.4, 0.8)
-CTRL = Controller()
+CTRL = Controller(max_cpu_time=60.0)  # iterations, not the machine, bound the solves here
 ROBOTS = Robots(initial=((0.5, 0.25, np.pi / 2), (0.3, 0.25, np.pi / 2)))
 
 
@@ -46,11 +47,14 @@ def steer_weight(robots, q, J, p_t, m=M_MARKERS) -> float:
     return costs.alpha_theta(CTRL.envelop.alpha_d, gd, gt)
 
 
+SOLVERS = ("fatrop", "ipopt", "sqp")
+
+
 @pytest.fixture(scope="module")
 def env_problems():
     return {
-        s: EnvelopingProblem(CTRL, ROBOTS, ARENA, M_MARKERS, n_obstacles=2, solver=s)
-        for s in ("fatrop", "ipopt")
+        s: EnvelopingProblem(CTRL, ROBOTS, ARENA, M_MARKERS, n_obstacles=2, solver=s, jit=False)
+        for s in SOLVERS
     }
 
 
@@ -97,7 +101,7 @@ def check_common_constraints(res: MPCResult, problem):
 # --------------------------------------------------------------------- enveloping
 
 
-@pytest.mark.parametrize("solver", ["fatrop", "ipopt"])
+@pytest.mark.parametrize("solver", SOLVERS)
 def test_enveloping_solution_satisfies_constraints_and_approaches(
     solver, env_problems, env_solutions
 ):
@@ -134,12 +138,29 @@ def test_enveloping_solution_satisfies_constraints_and_approaches(
     assert weighted == pytest.approx(res.objective, rel=1e-9, abs=1e-9)
 
 
-def test_fatrop_and_ipopt_reach_the_same_objective(env_solutions):
-    f_fat, f_ip = env_solutions["fatrop"].objective, env_solutions["ipopt"].objective
-    assert f_fat == pytest.approx(f_ip, rel=1e-3)
+@pytest.mark.parametrize("solver", ["fatrop", "sqp"])
+def test_solvers_reach_ipopts_objective(solver, env_solutions):
+    f, f_ip = env_solutions[solver].objective, env_solutions["ipopt"].objective
+    assert f == pytest.approx(f_ip, rel=1e-3)
     np.testing.assert_allclose(
-        env_solutions["fatrop"].inputs, env_solutions["ipopt"].inputs, atol=1e-3
+        env_solutions[solver].inputs, env_solutions["ipopt"].inputs, atol=1e-3
     )
+
+
+def test_real_time_iteration_at_the_optimum_stays_there(env_solutions):
+    """One SQP step from the converged plan (not shifted) changes it by less than the
+    SQP's tolerance; from no plan at all the RTI mode iterates to convergence."""
+    P = EnvelopingProblem(CTRL, ROBOTS, ARENA, M_MARKERS, n_obstacles=2, solver="rti", jit=False)
+    robots, q, J, p_t, r_t = paper_start()
+    a_theta = steer_weight(robots, q, J, p_t)
+    args = (robots, q, J, p_t, r_t)
+    cold = P.solve(*args, alpha_theta=a_theta, steer_active=True)
+    assert cold.success and cold.iterations > 1
+    assert cold.objective == pytest.approx(env_solutions["ipopt"].objective, rel=1e-3)
+    step = P.solve(*args, alpha_theta=a_theta, steer_active=True, warm=cold, shift=0)
+    assert step.iterations == 1
+    span = np.array([ROBOTS.v_max, ROBOTS.w_max] * 2) * 2
+    assert np.max(np.abs(step.inputs - cold.inputs) / span) < 1e-3
 
 
 def test_weights_are_parameters(env_problems):
@@ -226,10 +247,10 @@ def test_apf_baseline_solves_and_repels():
     assert res.costs["weighted_F_o"] < 1.0
 
 
-@pytest.mark.parametrize("solver", ["fatrop", "ipopt"])
+@pytest.mark.parametrize("solver", SOLVERS)
 def test_infeasible_start_returns_failure(solver):
     ctrl = CTRL.model_copy(update={"max_iter": 30})
-    P = EnvelopingProblem(ctrl, ROBOTS, ARENA, M_MARKERS, n_obstacles=0, solver=solver)
+    P = EnvelopingProblem(ctrl, ROBOTS, ARENA, M_MARKERS, n_obstacles=0, solver=solver, jit=False)
     robots, q, J, p_t, r_t = paper_start()
     robots = robots.copy()
     robots[0, 0] = 0.9  # 0.6 m apart: (7e) d_max = 0.27 cannot be met at k = 1
@@ -252,13 +273,13 @@ def transport_solutions():
     J_t = 0.5 * np.hstack([np.eye(2), np.eye(2)])
     T_z = np.array([0.15, 0.65])
     out = {}
-    for s in ("fatrop", "ipopt"):
-        P = TransportProblem(CTRL, ROBOTS, ARENA, n_obstacles=1, solver=s)
+    for s in SOLVERS:
+        P = TransportProblem(CTRL, ROBOTS, ARENA, n_obstacles=1, solver=s, jit=False)
         out[s] = (P, P.solve(robots, p_t, J_t, T_z, 0.04))
     return out, (robots, p_t, J_t, T_z)
 
 
-@pytest.mark.parametrize("solver", ["fatrop", "ipopt"])
+@pytest.mark.parametrize("solver", SOLVERS)
 def test_transport_pulling_constraint_and_bounds(solver, transport_solutions):
     sols, (robots, p_t, J_t, T_z) = transport_solutions
     P, res = sols[solver]
@@ -281,9 +302,10 @@ def test_transport_pulling_constraint_and_bounds(solver, transport_solutions):
     assert np.linalg.norm(res.p_t[-1] - T_z) < 0.7 * np.linalg.norm(p_t - T_z)
 
 
-def test_transport_solvers_agree(transport_solutions):
+@pytest.mark.parametrize("solver", ["fatrop", "sqp"])
+def test_transport_solvers_agree(solver, transport_solutions):
     sols, _ = transport_solutions
-    assert sols["fatrop"][1].objective == pytest.approx(sols["ipopt"][1].objective, rel=1e-3)
+    assert sols[solver][1].objective == pytest.approx(sols["ipopt"][1].objective, rel=1e-3)
 
 
 def test_transport_obstacle_on_the_way(transport_solutions):

@@ -58,18 +58,19 @@ def _short(p):
     return q
 
 
-def test_jit_matches_interpreted_and_cache_is_reused(recorded, cache):
+@pytest.mark.parametrize("solver", ["fatrop", "sqp"])
+def test_jit_matches_interpreted_and_cache_is_reused(recorded, cache, solver):
     p = _short(_pick(recorded, "transport"))
-    interp = build_problem(p, jit=False)
+    interp = build_problem(p, jit=False, solver=solver)
     n0 = jit.COMPILE_COUNT["n"]
-    compiled = build_problem(p, jit=True)
+    compiled = build_problem(p, jit=True, solver=solver)
     assert compiled.jit_library is not None
     assert jit.COMPILE_COUNT["n"] == n0 + 1
     lib = compiled.jit_library
     import os
 
     mtime = os.stat(lib).st_mtime_ns
-    again = build_problem(p, jit=True)  # same structure: loads the cached library
+    again = build_problem(p, jit=True, solver=solver)  # same structure: the cached library
     assert jit.COMPILE_COUNT["n"] == n0 + 1
     assert again.jit_library == lib and os.stat(lib).st_mtime_ns == mtime
     a = interp.solve(**p.solve_kwargs())
@@ -79,13 +80,42 @@ def test_jit_matches_interpreted_and_cache_is_reused(recorded, cache):
     assert b.objective == pytest.approx(a.objective, rel=1e-8, abs=1e-10)
 
 
-def test_no_compiler_falls_back_with_a_warning(recorded, cache, monkeypatch):
+@pytest.mark.parametrize("solver", ["fatrop", "sqp"])
+def test_no_compiler_falls_back_with_a_warning(recorded, cache, monkeypatch, solver):
     p = _short(_pick(recorded, "transport"))
     monkeypatch.setattr(jit, "find_compiler", lambda: None)
     with pytest.warns(jit.JITUnavailableWarning):
-        P = build_problem(p, jit=True)
+        P = build_problem(p, jit=True, solver=solver)
     assert P.jit_library is None
     assert P.solve(**p.solve_kwargs()).success
+
+
+@pytest.mark.parametrize("kind", ["envelop", "transport"])
+def test_sqp_reaches_fatrops_objective_on_recorded_problems(recorded, kind):
+    """On a third of the recorded problems (every third), the compiled SQP converges at
+    least as often as fatrop, and where both converge it ends at an objective no worse
+    than fatrop's (to 1e-3 relative) in at least 90 % of the problems."""
+    import copy
+
+    ps = [copy.deepcopy(p) for p in recorded if p.kind == kind][::3]
+    for p in ps:  # iterations, not the machine's load, bound the solves
+        p.setup["controller"]["max_cpu_time"] = 60.0
+    probs: dict = {}
+    ok = {"fatrop": 0, "sqp": 0}
+    better_or_equal, both = 0, 0
+    for p in ps:
+        key = str(p.setup)
+        if key not in probs:
+            probs[key] = (build_problem(p, solver="fatrop"), build_problem(p, solver="sqp"))
+        a, b = (P.solve(**p.solve_kwargs()) for P in probs[key])
+        ok["fatrop"] += a.success
+        ok["sqp"] += b.success
+        if a.success and b.success:
+            both += 1
+            better_or_equal += b.objective <= a.objective + 1e-3 * abs(a.objective) + 1e-6
+    assert ok["sqp"] >= ok["fatrop"]
+    assert both >= 0.5 * len(ps)
+    assert better_or_equal >= 0.9 * both
 
 
 @pytest.mark.parametrize("kind", ["envelop", "transport"])

@@ -13,8 +13,10 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import get_args
 
 from tubeherd import __version__
+from tubeherd.config import Solver
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "demo.yaml"
 
@@ -352,7 +354,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", help="output folder (default out/runs/NAME)")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--avoidance", choices=["maxmargin", "apf"])
-    q.add_argument("--solver", choices=["fatrop", "ipopt"])
+    q.add_argument("--solver", choices=list(get_args(Solver)))
     q.add_argument(
         "--until",
         choices=["envelop", "delivered"],
@@ -385,6 +387,11 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--runs", type=int, default=5)
     q.add_argument("--seconds", type=float, default=15.0, help="simulated seconds a run")
+    q.add_argument(
+        "--closed-loop",
+        action="store_true",
+        help="solver: also run the paper scenarios with each solver (minutes)",
+    )
     q.set_defaults(func=cmd_bench)
     return p
 

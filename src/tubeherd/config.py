@@ -242,13 +242,18 @@ class EstimatorSettings(_Model):
     )
 
 
+#: The MPC solvers: the condensed Gauss-Newton SQP (tubeherd.control.sqp), its
+#: real-time iteration (one SQP step per solve), fatrop and IPOPT.
+Solver = Literal["sqp", "rti", "fatrop", "ipopt"]
+
+
 class Controller(_Model):
     """MPC settings; the defaults are the paper's (section IV-A)."""
 
     horizon: Annotated[int, Field(ge=2, le=200)] = 30
     control_steps: Annotated[int, Field(ge=1)] = 4
     robot_distance: tuple[PositiveFloat, PositiveFloat] = (0.12, 0.27)
-    solver: Literal["fatrop", "ipopt"] = "fatrop"
+    solver: Solver = "fatrop"
     avoidance: Literal["maxmargin", "apf"] = "maxmargin"
     obstacle_range: PositiveFloat = Field(0.3, description="obstacles nearer than this are used, m")
     distance_margin: NonNegFloat = Field(

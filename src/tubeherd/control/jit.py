@@ -35,7 +35,14 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["JITUnavailableWarning", "cache_dir", "find_compiler", "compiled_nlp", "COMPILE_COUNT"]
+__all__ = [
+    "JITUnavailableWarning",
+    "cache_dir",
+    "find_compiler",
+    "compiled_nlp",
+    "compiled_functions",
+    "COMPILE_COUNT",
+]
 
 #: Compilations run by this process (the tests check that a cached problem adds none).
 COMPILE_COUNT = {"n": 0}
@@ -81,6 +88,39 @@ def compiled_nlp(solver: ca.Function, name: str, *, verbose: bool = False) -> Pa
         None, after a :class:`JITUnavailableWarning`, when there is no C
         compiler or the compile failed.
     """
+
+    def generate(directory: Path, c_name: str) -> None:
+        # generate_dependencies takes a bare C name and writes into the working directory.
+        cwd = os.getcwd()
+        os.chdir(directory)
+        try:
+            solver.generate_dependencies(c_name, {"with_header": False})
+        finally:
+            os.chdir(cwd)
+
+    return _compiled(generate, name)
+
+
+def compiled_functions(
+    functions: list[ca.Function], name: str
+) -> tuple[list[ca.Function], Path | None]:
+    """``functions`` compiled into one cached library, and its path (the same
+    functions and None, after a :class:`JITUnavailableWarning`, without a compiler)."""
+
+    def generate(directory: Path, c_name: str) -> None:
+        gen = ca.CodeGenerator(c_name, {"with_header": False})
+        for f in functions:
+            gen.add(f)
+        gen.generate(str(directory) + os.sep)
+
+    lib = _compiled(generate, name)
+    if lib is None:
+        return functions, None
+    return [ca.external(f.name(), str(lib)) for f in functions], lib
+
+
+def _compiled(generate, name: str) -> Path | None:  # noqa: ANN001
+    """Generate C code into a temporary directory, compile it once per content, cache it."""
     cc = find_compiler()
     if cc is None:
         warnings.warn(
@@ -92,14 +132,8 @@ def compiled_nlp(solver: ca.Function, name: str, *, verbose: bool = False) -> Pa
         return None
     directory = cache_dir()
     with tempfile.TemporaryDirectory(dir=directory, prefix=".gen-") as tmp:
-        # generate_dependencies takes a bare C name and writes into the working directory.
         c_file = Path(tmp) / f"{name}.c"
-        cwd = os.getcwd()
-        os.chdir(tmp)
-        try:
-            solver.generate_dependencies(c_file.name, {"with_header": False})
-        finally:
-            os.chdir(cwd)
+        generate(Path(tmp), c_file.name)
         source = c_file.read_bytes()
         key = hashlib.sha256()
         for part in (source, cc.encode(), " ".join(_FLAGS).encode(), ca.__version__.encode()):

@@ -10,6 +10,15 @@ m, number of obstacle slots, solver); everything that changes between solves
 numeric parameter, so a retry with the lower-weight terms zeroed (the paper's
 remark on infeasibility) needs no rebuild.
 
+With ``solver="sqp"`` (or ``"rti"``, one step of it per solve) the same problem
+is solved by the condensed Gauss-Newton SQP of :mod:`tubeherd.control.sqp`: the
+state is then the robots' 6 (the markers and the object follow from them by
+q[k] = q[0] + J (psi[k] - psi[0]), the horizon sum of (2) or (6)), each term is
+written as its least-squares residual (:mod:`tubeherd.control.costs`), and its
+small stage functions are compiled and cached (:mod:`tubeherd.control.jit`).
+The results (states, costs, constraint violation) are reported on the same
+multiple-shooting variables whichever solver ran.
+
 Robots move by the unicycle model (1) discretised with the midpoint rule,
 x+ = x + v dt cos(theta + w dt / 2), y+ = y + v dt sin(theta + w dt / 2),
 theta+ = theta + w dt. The markers follow eq. (2) and the object eq. (6),
@@ -26,16 +35,20 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from functools import partial
+from typing import Any, get_args
 
 import casadi as ca
 import numpy as np
 
-from tubeherd.config import Controller, Robots
+from tubeherd.config import Controller, Robots, Solver
 from tubeherd.control import costs
 from tubeherd.types import Rect
 
-__all__ = ["MPCResult", "EnvelopingProblem", "TransportProblem"]
+__all__ = ["SOLVERS", "MPCResult", "EnvelopingProblem", "TransportProblem"]
+
+#: The solvers of the problems (:data:`tubeherd.config.Solver`).
+SOLVERS = get_args(Solver)
 
 
 @dataclass(frozen=True)
@@ -99,6 +112,8 @@ class _MultipleShootingProblem:
 
     n_u = 4
     _weight_names: tuple[str, ...] = ()
+    #: Convergence of the SQP: the largest input change of a step, relative to the input range.
+    _sqp_tol = 1e-4
 
     def __init__(
         self,
@@ -117,12 +132,14 @@ class _MultipleShootingProblem:
         self.N = controller.horizon
         self.dt = float(dt)
         self.solver_name = solver or controller.solver
-        if self.solver_name not in ("fatrop", "ipopt"):
-            raise ValueError(f"solver must be 'fatrop' or 'ipopt', got {self.solver_name!r}")
+        if self.solver_name not in SOLVERS:
+            raise ValueError(f"solver must be one of {list(SOLVERS)}, got {self.solver_name!r}")
         if self.dt <= 0:
             raise ValueError(f"dt must be positive, got {dt}")
         self._tol = tol
         self._solver_options = dict(solver_options or {})
+        if jit is None:  # compile the SQP's small functions; fatrop's and IPOPT's on request
+            jit = None if self.solver_name in ("sqp", "rti") else False
         self._jit = _want_jit(jit) if jit is not False else False
         self._pblocks: list[tuple[str, int]] = []
         self._psyms: list[ca.SX] = []
@@ -270,12 +287,112 @@ class _MultipleShootingProblem:
         )
         self._g = ca.Function("g", [wvar, P], [ca.vertcat(*g)])
         self._equality = equality
+        self._P = P
+        if self.solver_name in ("sqp", "rti"):
+            return
         if self._jit:
             nlp = self._structured_nlp(X, U, P, stage_g, stage_f)
         else:
             nlp = {"x": wvar, "f": f, "g": ca.vertcat(*g), "p": P}
         self._nlp = nlp
         self._solver, self.jit_library = self._make_solver(nlp)
+
+    def _build_sqp(
+        self,
+        full_state,
+        residuals,
+        input_residual,
+        state_constraints,
+        input_constraints,
+        weights: dict[str, ca.SX],
+        lbx_state: np.ndarray,
+        ubx_state: np.ndarray,
+    ) -> None:
+        """The condensed Gauss-Newton SQP of the same problem (:mod:`tubeherd.control.sqp`).
+
+        Its state is the robots' 6 (the markers or the object follow from eq. (2)
+        or (6) as ``full_state`` of them); stage k holds the input term of u_k,
+        the state terms, the bounds and the state constraints of x_{k+1}, and the
+        input constraints of (x_k, u_k) (the pulling constraint (22f)).
+
+        Parameters
+        ----------
+        full_state : callable x6 -> the problem's stage state
+        residuals : callable full state -> dict of term name to residual list
+        input_residual : callable u -> residual list of F_u
+        state_constraints, input_constraints : callables -> lists of (g, lo, hi)
+        weights, lbx_state, ubx_state : as for :meth:`_build`
+        """
+        from tubeherd.control.sqp import CondensedSQP
+
+        P = self._P
+        x, u = ca.SX.sym("x", 6), ca.SX.sym("u", self.n_u)
+        x_next = self._robots_step(x, u)
+        X0, X1 = full_state(x), full_state(x_next)
+        res = [ca.sqrt(weights["F_u"]) * ca.vertcat(*input_residual(u))]
+        for name, r in residuals(X1).items():
+            res.append(ca.sqrt(weights[name]) * ca.vertcat(*r))
+        bounded = np.flatnonzero(np.isfinite(lbx_state) | np.isfinite(ubx_state))
+        cons = [(X1[int(i)], None, None) for i in bounded]
+        cons += state_constraints(X1) + input_constraints(X0, u)
+        step = ca.Function("step", [x, u, P], [x_next])
+        stage = ca.Function(
+            "stage", [x, u, P], [ca.vertcat(*res), ca.vertcat(*[ca.vec(e) for e, _, _ in cons])]
+        )
+        compile = None
+        if self._jit:
+            from tubeherd.control.jit import compiled_functions
+
+            kind = type(self).__name__.replace("Problem", "").lower()
+            compile = partial(compiled_functions, name=f"{kind}_sqp_N{self.N}")
+        u_term = ca.sumsqr(res[0])
+        R = ca.Function("R", [P], [ca.densify(ca.hessian(u_term, u)[0])])
+        self._sqp = CondensedSQP(step, R, stage, self.N, compile=compile)
+        self.jit_library = None if self._sqp.jit_library is None else str(self._sqp.jit_library)
+        self._full = ca.Function("full_state", [x, P], [X0]).map(self.N + 1)
+        self._sqp_bounded = bounded
+        n_b = bounded.size
+        self._sqp_lo = np.array([lo for _, lo, _ in cons[n_b:]], dtype=float)
+        self._sqp_hi = np.array([hi for _, _, hi in cons[n_b:]], dtype=float)
+
+    def _run_sqp(
+        self, pvec: np.ndarray, w0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, warm: bool
+    ) -> dict:
+        """Solve by the condensed SQP from the inputs of ``w0``; the result as :meth:`_run`'s.
+
+        A real-time iteration takes one SQP step from a warm start; without one (the
+        first solve of a stage) it iterates to convergence, so that the steps that
+        follow start from an optimal plan.
+        """
+        N, nx, nu = self.N, self.nx, self.n_u
+        stride = nx + nu
+        states, inputs = self._split(w0)
+        sel = np.array([k * stride + i for k in range(1, N + 1) for i in self._sqp_bounded])
+        n_b = self._sqp_bounded.size
+        lb = np.hstack([lbx[sel].reshape(N, n_b), np.tile(self._sqp_lo, (N, 1))])
+        ub = np.hstack([ubx[sel].reshape(N, n_b), np.tile(self._sqp_hi, (N, 1))])
+        c = self.controller
+        out = self._sqp.solve(
+            states[0, :6],
+            inputs,
+            pvec,
+            lb,
+            ub,
+            lbx[nx:stride],
+            ubx[nx:stride],
+            max_iter=1 if self.solver_name == "rti" and warm else c.max_iter,
+            tol=self._sqp_tol,
+            max_time=c.max_cpu_time,
+        )
+        w = self._interleave(np.asarray(self._full(out.X.T, pvec)).T, out.U)
+        return {
+            "w": w,
+            "success": out.success,
+            "status": out.status,
+            "iterations": out.iterations,
+            "solve_time": out.solve_time,
+            "objective": float(np.sum(np.asarray(self._terms(w, pvec)[1]))),
+        }
 
     def _structured_nlp(self, X, U, P, stage_g, stage_f) -> dict[str, ca.MX]:  # noqa: ANN001
         """The same NLP written with one SX function per kind of stage, mapped over the horizon.
@@ -382,15 +499,17 @@ class _MultipleShootingProblem:
             states = np.vstack([prev_x[s:], np.repeat(prev_x[-1:], s, axis=0)])
             inputs = np.vstack([prev_u[s:], np.zeros((s, nu))])
             states[0] = x_init
-        w0 = np.empty(self._n_w)
-        i = 0
-        for k in range(N + 1):
-            w0[i : i + nx] = states[k]
-            i += nx
-            if k < N:
-                w0[i : i + nu] = inputs[k]
-                i += nu
-        return w0
+        return self._interleave(states, inputs)
+
+    def _interleave(self, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """The decision vector [x_0, u_0, ..., x_N] of (N + 1, nx) states and (N, nu) inputs."""
+        N, nx, nu = self.N, self.nx, self.n_u
+        w = np.empty(self._n_w)
+        body = w[: N * (nx + nu)].reshape(N, nx + nu)
+        body[:, :nx] = states[:N]
+        body[:, nx:] = inputs
+        w[N * (nx + nu) :] = states[N]
+        return w
 
     def _split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         N, nx, nu = self.N, self.nx, self.n_u
@@ -403,8 +522,11 @@ class _MultipleShootingProblem:
                 inputs[k] = w[k * stride + nx : (k + 1) * stride]
         return states, inputs
 
-    def _run(self, pvec: np.ndarray, w0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray) -> dict:
-        """Call the solver; never raises (a CasADi exception becomes a failed outcome)."""
+    def _run(
+        self, pvec: np.ndarray, w0: np.ndarray, lbx: np.ndarray, ubx: np.ndarray, warm: bool
+    ) -> dict:
+        """Call the solver from ``w0`` (a warm start if ``warm``); never raises (a CasADi
+        exception becomes a failed outcome)."""
         t0 = time.perf_counter()
         if not (np.all(np.isfinite(pvec)) and np.all(np.isfinite(w0))):
             # Checked here because fatrop does not return on NaN data (it has no time limit).
@@ -417,6 +539,8 @@ class _MultipleShootingProblem:
                 "objective": float("nan"),
             }
         try:
+            if self.solver_name in ("sqp", "rti"):
+                return self._run_sqp(pvec, w0, lbx, ubx, warm)
             sol = self._solver(x0=w0, p=pvec, lbx=lbx, ubx=ubx, lbg=self._lbg, ubg=self._ubg)
             elapsed = time.perf_counter() - t0
             stats = self._solver.stats()
@@ -482,6 +606,16 @@ class _MultipleShootingProblem:
         active = [a[0] for _, a in self._apf]
         return costs.F_apf(points, closest, active, self._apf_gain, self._apf_range)
 
+    def _obstacle_residuals(self, points: list, d_min: float) -> list:
+        """Residuals of :meth:`_obstacle_term` (their squares sum to it)."""
+        if self.controller.avoidance == "maxmargin":
+            return costs.r_o(points, [(w, b[0], a[0]) for w, b, a in self._hyp], d_min)
+        return [
+            ca.sqrt(a[0]) * costs.r_apf(h, o[2 * i : 2 * i + 2], self._apf_gain, self._apf_range)
+            for o, a in self._apf
+            for i, h in enumerate(points)
+        ]
+
     def _obstacle_values(self, obstacles: Sequence, n_points: int) -> dict[str, np.ndarray]:
         obstacles = list(obstacles)
         if len(obstacles) > self.n_obstacles:
@@ -542,6 +676,12 @@ def _warn_no_compiler() -> bool:
     return False
 
 
+def _root(M) -> np.ndarray:
+    """L with L^T L = M for a weight given as its diagonal or as the matrix (x^T M x = ||L x||^2)."""
+    a = np.asarray(M, dtype=float)
+    return np.linalg.cholesky(np.diag(a) if a.ndim == 1 else a).T
+
+
 def _robots_state(robots: np.ndarray) -> np.ndarray:
     r = np.asarray(robots, dtype=float)
     if r.shape != (2, 3):
@@ -581,7 +721,7 @@ class EnvelopingProblem(_MultipleShootingProblem):
         Number of markers (odd).
     n_obstacles : int
         Obstacle slots; unused slots are switched off by a 0/1 parameter.
-    solver : {"fatrop", "ipopt"}, optional
+    solver : {"sqp", "rti", "fatrop", "ipopt"}, optional
         Defaults to ``controller.solver``.
     dt : float
         Time step of the prediction, s (the control period, 0.15 s in the paper).
@@ -596,6 +736,11 @@ class EnvelopingProblem(_MultipleShootingProblem):
         d_min of (20) (the paper: "the same safe margin") and eta to
         2 rho_0^2, which makes the APF penalty at rho_0 / 2 equal to 1, the
         value of the bump (20) at d_min / 2.
+    jit : bool, optional
+        Compile the problem's functions (cached on disk). None, the default:
+        compile the SQP's (seconds, once) and not fatrop's or IPOPT's (minutes).
+        The SQP converges when a step changes no input by more than 1e-4 of its
+        range.
     """
 
     _weight_names = ("alpha_u", "alpha_d", "alpha_t", "alpha_o")
@@ -614,7 +759,7 @@ class EnvelopingProblem(_MultipleShootingProblem):
         solver_options: dict[str, Any] | None = None,
         apf_gain: float | None = None,
         apf_range: float | None = None,
-        jit: bool = False,
+        jit: bool | None = None,
     ) -> None:
         super().__init__(controller, robots, arena, solver, dt, tol, solver_options, jit)
         if m < 1 or m % 2 == 0:
@@ -656,9 +801,7 @@ class EnvelopingProblem(_MultipleShootingProblem):
 
         d_lo, d_hi = controller.robot_distance
 
-        def path(x, u, k):
-            if k == 0:
-                return []
+        def state_constraints(x):
             dchi = x[0:2] - x[3:5]
             return [(ca.dot(dchi, dchi), d_lo**2, d_hi**2)]  # (7e)
 
@@ -672,16 +815,44 @@ class EnvelopingProblem(_MultipleShootingProblem):
             "F_t": a["alpha_t"],
             "F_o": a["alpha_o"],
         }
+        lbx, ubx = np.concatenate([lo_r, lo_q]), np.concatenate([hi_r, hi_q])
         self._build(
             nx,
             dynamics,
             state_terms,
             lambda u: costs.F_u(u, s.Q_u),
-            path,
+            lambda x, u, k: state_constraints(x) if k >= 1 else [],
             weights,
-            np.concatenate([lo_r, lo_q]),
-            np.concatenate([hi_r, hi_q]),
+            lbx,
+            ubx,
         )
+        if self.solver_name in ("sqp", "rti"):
+            x_init = self._psyms[self._param_index("x_init")]
+            L_d, L_u = _root(s.K_d), _root(s.Q_u)
+
+            def full_state(x6):  # eq. (2) summed over the horizon
+                return ca.vertcat(x6, x_init[6:] + ca.mtimes(J, self._psi(x6) - self._psi(x_init)))
+
+            def residuals(x):
+                chi1, chi2, q = x[0:2], x[3:5], x[6:]
+                pts = [chi1] + [q[2 * j : 2 * j + 2] for j in range(m)] + [chi2]
+                return {
+                    "F_d": [ca.mtimes(L_d, costs.p_v(chi1, chi2, q) - p_t)],
+                    "F_theta": [costs.r_theta(chi1, chi2, q[2 * M : 2 * M + 2], p_t)],
+                    "F_t": costs.r_t(chi1, chi2, q, p_t, r_t, r_e, s.k_t),
+                    "F_o": self._obstacle_residuals(pts, s.safe_margin),
+                }
+
+            self._build_sqp(
+                full_state,
+                residuals,
+                lambda u: [ca.mtimes(L_u, u)],
+                state_constraints,
+                lambda x, u: [],
+                weights,
+                lbx,
+                ubx,
+            )
 
     def solve(
         self,
@@ -755,7 +926,7 @@ class EnvelopingProblem(_MultipleShootingProblem):
         pvec = self._pack(values)
         w0 = self._guess(x_init, warm, shift)
         lbx, ubx = self._lbx, self._ubx
-        out = self._run(pvec, w0, lbx, ubx)
+        out = self._run(pvec, w0, lbx, ubx, warm is not None)
         states, inputs = self._split(out["w"])
         return MPCResult(
             inputs=inputs,
@@ -815,7 +986,7 @@ class TransportProblem(_MultipleShootingProblem):
         solver_options: dict[str, Any] | None = None,
         apf_gain: float | None = None,
         apf_range: float | None = None,
-        jit: bool = False,
+        jit: bool | None = None,
     ) -> None:
         super().__init__(controller, robots, arena, solver, dt, tol, solver_options, jit)
         if n_obstacles < 0:
@@ -848,30 +1019,54 @@ class TransportProblem(_MultipleShootingProblem):
 
         d_lo, d_hi = controller.robot_distance
 
+        def state_constraints(x):
+            dchi = x[0:2] - x[3:5]
+            return [(ca.dot(dchi, dchi), d_lo**2, d_hi**2)]  # (22d)
+
+        def input_constraints(x, u):
+            _, dp = object_step(x, u)
+            pull = (x[0] - x[3]) * dp[1] - (x[1] - x[4]) * dp[0]  # (22f) times ||chi1-chi2||
+            return [(pull, 0.0, np.inf)]
+
         def path(x, u, k):
-            out = []
-            if k >= 1:
-                dchi = x[0:2] - x[3:5]
-                out.append((ca.dot(dchi, dchi), d_lo**2, d_hi**2))  # (22d)
-            if u is not None:
-                _, dp = object_step(x, u)
-                pull = (x[0] - x[3]) * dp[1] - (x[1] - x[4]) * dp[0]  # (22f) times ||chi1-chi2||
-                out.append((pull, 0.0, np.inf))
-            return out
+            return (state_constraints(x) if k >= 1 else []) + (
+                input_constraints(x, u) if u is not None else []
+            )
 
         lo_r, hi_r = _robot_bounds(arena, robots.radius)
         # The object bounds (22e) depend on r_t and are set at each solve.
         weights = {"F_u": a["alpha_u"], "F_d": a["alpha_d"], "F_o": a["alpha_o"]}
+        lbx = np.concatenate([lo_r, [arena.xmin, arena.ymin]])
+        ubx = np.concatenate([hi_r, [arena.xmax, arena.ymax]])
         self._build(
-            nx,
-            dynamics,
-            state_terms,
-            lambda u: costs.F_u(u, s.Q_u),
-            path,
-            weights,
-            np.concatenate([lo_r, [arena.xmin, arena.ymin]]),
-            np.concatenate([hi_r, [arena.xmax, arena.ymax]]),
+            nx, dynamics, state_terms, lambda u: costs.F_u(u, s.Q_u), path, weights, lbx, ubx
         )
+        if self.solver_name in ("sqp", "rti"):
+            x_init = self._psyms[self._param_index("x_init")]
+            L_d, L_u = _root(s.K_d), _root(s.Q_u)
+
+            def full_state(x6):  # eq. (6) summed over the horizon
+                return ca.vertcat(
+                    x6, x_init[6:8] + ca.mtimes(J_t, self._psi(x6) - self._psi(x_init))
+                )
+
+            def residuals(x):
+                chi1, chi2, pt = x[0:2], x[3:5], x[6:8]
+                return {
+                    "F_d": [ca.mtimes(L_d, pt - T_z)],  # (23)
+                    "F_o": self._obstacle_residuals([chi1, pt, chi2], s.safe_margin),  # (24)
+                }
+
+            self._build_sqp(
+                full_state,
+                residuals,
+                lambda u: [ca.mtimes(L_u, u)],
+                state_constraints,
+                input_constraints,
+                weights,
+                lbx,
+                ubx,
+            )
 
     def solve(
         self,
@@ -934,7 +1129,7 @@ class TransportProblem(_MultipleShootingProblem):
             lbx[i : i + 2] = [self.arena.xmin + r_t, self.arena.ymin + r_t]
             ubx[i : i + 2] = [self.arena.xmax - r_t, self.arena.ymax - r_t]
         w0 = self._guess(x_init, warm, shift)
-        out = self._run(pvec, w0, lbx, ubx)
+        out = self._run(pvec, w0, lbx, ubx, warm is not None)
         states, inputs = self._split(out["w"])
         return MPCResult(
             inputs=inputs,
