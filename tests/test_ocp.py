@@ -224,14 +224,16 @@ def test_warm_start_guess_is_the_shifted_solution(env_problems, env_solutions):
     np.testing.assert_allclose(inputs[-4:], 0.0)
 
 
-def test_apf_baseline_solves_and_repels():
+@pytest.mark.parametrize("solver", ["fatrop", "sqp"])
+def test_apf_baseline_solves_and_repels(solver):
     P = EnvelopingProblem(
         CTRL.model_copy(update={"avoidance": "apf"}),
         ROBOTS,
         ARENA,
         M_MARKERS,
         n_obstacles=1,
-        solver="fatrop",
+        solver=solver,
+        jit=False,
     )
     robots, q, J, p_t, r_t = paper_start()
     pts = np.vstack([robots[0, :2], q, robots[1, :2]])

@@ -9,15 +9,16 @@ and near steady state) on one core and compares, in the same run:
 - ``tubeherd-ipopt``: tubeherd's SX multiple-shooting form with IPOPT;
 - ``tubeherd-fatrop``: the same with fatrop (the controllers' default);
 - ``tubeherd-fatrop-jit``: the same with compiled functions (cached, see
-  :mod:`tubeherd.control.jit`).
-
-A real-time-iteration mode (one SQP step per control period) is not here yet:
-CasADi 3.8.2's ``sqpmethod`` returned its initial guess unchanged on these
-problems with hpipm, qrqp and OSQP alike.
+  :mod:`tubeherd.control.jit`);
+- ``tubeherd-sqp``: the condensed Gauss-Newton SQP (:mod:`tubeherd.control.sqp`),
+  compiled;
+- ``tubeherd-rti``: its real-time iteration, one SQP step from the warm start.
 
 Each problem is solved with the warm start the controller passed when it was
-recorded. Then a scaling table: fatrop solve time for m in {3, 5, 9, 15} and N
-in {15, 30, 60} on synthetic enveloping states.
+recorded. Then a scaling table: fatrop and SQP solve times for m in {3, 5, 9,
+15} and N in {15, 30, 60} on synthetic enveloping states. With ``--closed-loop``,
+the paper's scenarios are run with fatrop, the SQP and the RTI mode (N_s = 1):
+outcome and mission time of each.
 """
 
 from __future__ import annotations
@@ -42,7 +43,10 @@ DEFAULT = "tubeherd-fatrop"
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    return bench_solver(quiet=args.json, scaling=True)
+    result = bench_solver(quiet=args.json, scaling=True)
+    if getattr(args, "closed_loop", False):
+        result["closed_loop"] = closed_loop(quiet=args.json)
+    return result
 
 
 # ------------------------------------------------------------------ Opti baseline
@@ -201,6 +205,8 @@ METHODS: dict[str, Callable[[RecordedProblem, dict], dict]] = {
     "tubeherd-ipopt": _tubeherd(solver="ipopt"),
     "tubeherd-fatrop": _tubeherd(solver="fatrop"),
     "tubeherd-fatrop-jit": _tubeherd(solver="fatrop", jit=True),
+    "tubeherd-sqp": _tubeherd(solver="sqp", jit=True),
+    "tubeherd-rti": _tubeherd(solver="rti", jit=True),
 }
 
 
@@ -294,8 +300,9 @@ def scaling_table(
     repeats: int = 5,
     quiet: bool = False,
 ) -> list[dict[str, Any]]:
-    """Median fatrop solve time (cold start, synthetic state: robots 0.2 m apart, the
-    tube a bulge, the object 0.3 m ahead, one obstacle hyperplane) per (m, N)."""
+    """Median solve time of fatrop and of the SQP (cold start, synthetic state: robots
+    0.2 m apart, the tube a bulge, the object 0.3 m ahead, one obstacle hyperplane)
+    per (m, N)."""
     from tubeherd.config import Controller, Robots
     from tubeherd.types import Rect
 
@@ -310,38 +317,82 @@ def scaling_table(
         q = (1 - s)[:, None] * robots[0, :2] + s[:, None] * robots[1, :2]
         q = q + np.array([0.0, -0.09]) * np.sin(np.pi * s)[:, None]
         for N in Ns:
-            ctrl = Controller(horizon=N)
-            P = EnvelopingProblem(
-                ctrl,
-                Robots(initial=((0.8, 0.25, 1.57), (0.6, 0.25, 1.57))),
-                Rect(0.015, 0.015, 1.385, 0.785),
-                m,
-                n_obstacles=1,
-            )
-            w = np.array([-20.0, 0.0])
-            obstacles = [(w, -1.0 + 20.0 * 1.0)]  # H_- at x = 1.0
-            ts, its, ok = [], [], 0
-            for _ in range(repeats):
-                r = P.solve(robots, q, J, np.array([0.7, 0.55]), 0.04, obstacles)
-                ts.append(1e3 * r.solve_time)
-                its.append(r.iterations)
-                ok += r.success
-            row = {
-                "m": m,
-                "N": N,
-                "median_ms": float(np.median(ts)),
-                "iterations": float(np.median(its)),
-                "ms_per_iteration": float(np.median(ts) / max(np.median(its), 1)),
-                "converged": ok,
-                "repeats": repeats,
-            }
-            rows.append(row)
+            for solver in ("fatrop", "sqp"):
+                P = EnvelopingProblem(
+                    Controller(horizon=N, max_cpu_time=60.0),
+                    Robots(initial=((0.8, 0.25, 1.57), (0.6, 0.25, 1.57))),
+                    Rect(0.015, 0.015, 1.385, 0.785),
+                    m,
+                    n_obstacles=1,
+                    solver=solver,
+                )
+                w = np.array([-20.0, 0.0])
+                obstacles = [(w, -1.0 + 20.0 * 1.0)]  # H_- at x = 1.0
+                ts, its, ok = [], [], 0
+                for _ in range(repeats):
+                    r = P.solve(robots, q, J, np.array([0.7, 0.55]), 0.04, obstacles)
+                    ts.append(1e3 * r.solve_time)
+                    its.append(r.iterations)
+                    ok += r.success
+                rows.append(
+                    {
+                        "solver": solver,
+                        "m": m,
+                        "N": N,
+                        "median_ms": float(np.median(ts)),
+                        "iterations": float(np.median(its)),
+                        "ms_per_iteration": float(np.median(ts) / max(np.median(its), 1)),
+                        "converged": ok,
+                        "repeats": repeats,
+                    }
+                )
     if not quiet:
-        print("\nscaling (tubeherd-fatrop, cold start, synthetic enveloping state, one obstacle)")
-        print("   m    N   median ms   iterations   ms/iteration")
+        print("\nscaling (cold start, synthetic enveloping state, one obstacle)")
+        print("solver     m    N   median ms   iterations   ms/iteration   converged")
         for r in rows:
             print(
-                f"{r['m']:4d} {r['N']:4d} {r['median_ms']:11.2f} {r['iterations']:12.0f} "
-                f"{r['ms_per_iteration']:14.3f}"
+                f"{r['solver']:8s} {r['m']:4d} {r['N']:4d} {r['median_ms']:11.2f} "
+                f"{r['iterations']:12.0f} {r['ms_per_iteration']:14.3f}   "
+                f"{r['converged']}/{r['repeats']}"
             )
+    return rows
+
+
+#: The closed-loop variants of ``--closed-loop``: name, solver, N_s.
+CLOSED_LOOP = (("fatrop", "fatrop", 4), ("sqp", "sqp", 4), ("rti-Ns1", "rti", 1))
+
+
+def closed_loop(quiet: bool = False) -> list[dict[str, Any]]:
+    """Each paper scenario (seed 0) with each variant of :data:`CLOSED_LOOP`: outcome,
+    envelop and transport time, and the median and largest solve time."""
+    from pathlib import Path
+
+    from tubeherd.config import load_scenario
+    from tubeherd.runner import run_mission
+
+    paths = sorted((Path(__file__).resolve().parents[3] / "scenarios" / "paper").glob("*.yaml"))
+    rows = []
+    for path in paths:
+        base = load_scenario(path)
+        for name, solver, n_s in CLOSED_LOOP:
+            ctrl = base.controller.model_copy(update={"solver": solver, "control_steps": n_s})
+            res = run_mission(base.model_copy(update={"controller": ctrl}))
+            s = res.summary
+            row = {
+                "scenario": base.name,
+                "variant": name,
+                "outcome": s["outcome"],
+                "envelop_s": s["times"]["envelop_s"],
+                "transport_s": s["times"]["transport_s"],
+                "solve_ms_median": s["solver"]["median_ms"],
+                "solve_ms_max": s["solver"]["max_ms"],
+            }
+            rows.append(row)
+            if not quiet:
+                print(
+                    f"{row['scenario']:12s} {name:8s} {row['outcome']:10s} envelop "
+                    f"{row['envelop_s']:6.1f} s  transport {row['transport_s']:6.1f} s  solve "
+                    f"{row['solve_ms_median']:6.1f} / {row['solve_ms_max']:6.1f} ms",
+                    flush=True,
+                )
     return rows

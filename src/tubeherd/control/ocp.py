@@ -11,7 +11,7 @@ numeric parameter, so a retry with the lower-weight terms zeroed (the paper's
 remark on infeasibility) needs no rebuild.
 
 With ``solver="sqp"`` (or ``"rti"``, one step of it per solve) the same problem
-is solved by the condensed Gauss-Newton SQP of :mod:`tubeherd.control.sqp`: the
+is solved by the condensed SQP of :mod:`tubeherd.control.sqp`: the
 state is then the robots' 6 (the markers and the object follow from them by
 q[k] = q[0] + J (psi[k] - psi[0]), the horizon sum of (2) or (6)), each term is
 written as its least-squares residual (:mod:`tubeherd.control.costs`), and its
@@ -308,7 +308,7 @@ class _MultipleShootingProblem:
         lbx_state: np.ndarray,
         ubx_state: np.ndarray,
     ) -> None:
-        """The condensed Gauss-Newton SQP of the same problem (:mod:`tubeherd.control.sqp`).
+        """The condensed SQP of the same problem (:mod:`tubeherd.control.sqp`).
 
         Its state is the robots' 6 (the markers or the object follow from eq. (2)
         or (6) as ``full_state`` of them); stage k holds the input term of u_k,

@@ -373,7 +373,7 @@ class CondensedSQP:
                     break
                 alpha *= 0.5
             U, X, f, c, viol = Ut, Xt, ft, ct, vt
-            if step * alpha <= tol and viol <= 1e-6:
+            if step <= tol and viol <= 1e-6:  # the full QP step, not the damped one
                 success, status = True, "converged"
                 break
             if time.perf_counter() - t0 > max_time:
