@@ -149,7 +149,8 @@ def test_solvers_reach_ipopts_objective(solver, env_solutions):
 
 def test_real_time_iteration_at_the_optimum_stays_there(env_solutions):
     """One SQP step from the converged plan (not shifted) changes it by less than the
-    SQP's tolerance; from no plan at all the RTI mode iterates to convergence."""
+    SQP's tolerance; from no plan at all, or a poor one, the RTI mode iterates to
+    convergence."""
     P = EnvelopingProblem(CTRL, ROBOTS, ARENA, M_MARKERS, n_obstacles=2, solver="rti", jit=False)
     robots, q, J, p_t, r_t = paper_start()
     a_theta = steer_weight(robots, q, J, p_t)
@@ -161,6 +162,14 @@ def test_real_time_iteration_at_the_optimum_stays_there(env_solutions):
     assert step.iterations == 1
     span = np.array([ROBOTS.v_max, ROBOTS.w_max] * 2) * 2
     assert np.max(np.abs(step.inputs - cold.inputs) / span) < 1e-3
+    # a warm start far from the optimum (a plan of zeros): one step would move the
+    # inputs by more than 10 % of their range, so it iterates on, to the optimum
+    import dataclasses
+
+    idle = dataclasses.replace(cold, inputs=np.zeros_like(cold.inputs))
+    far = P.solve(*args, alpha_theta=a_theta, steer_active=True, warm=idle, shift=0)
+    assert far.iterations > 1 and far.success
+    assert far.objective == pytest.approx(cold.objective, rel=1e-3)
 
 
 def test_weights_are_parameters(env_problems):

@@ -243,7 +243,8 @@ class EstimatorSettings(_Model):
 
 
 #: The MPC solvers: the condensed Gauss-Newton SQP (tubeherd.control.sqp), its
-#: real-time iteration (one SQP step per solve), fatrop and IPOPT.
+#: real-time iteration (one SQP step per solve while the plan changes little), fatrop
+#: and IPOPT.
 Solver = Literal["sqp", "rti", "fatrop", "ipopt"]
 
 

@@ -12,7 +12,8 @@ and near steady state) on one core and compares, in the same run:
   :mod:`tubeherd.control.jit`);
 - ``tubeherd-sqp``: the condensed Gauss-Newton SQP (:mod:`tubeherd.control.sqp`),
   compiled;
-- ``tubeherd-rti``: its real-time iteration, one SQP step from the warm start.
+- ``tubeherd-rti``: its real-time iteration, one SQP step from the warm start
+  while that step is small (10 % of the input range), more otherwise.
 
 Each problem is solved with the warm start the controller passed when it was
 recorded. Then a scaling table: fatrop and SQP solve times for m in {3, 5, 9,

@@ -10,7 +10,7 @@ m, number of obstacle slots, solver); everything that changes between solves
 numeric parameter, so a retry with the lower-weight terms zeroed (the paper's
 remark on infeasibility) needs no rebuild.
 
-With ``solver="sqp"`` (or ``"rti"``, one step of it per solve) the same problem
+With ``solver="sqp"`` (or ``"rti"``, mostly one step of it per solve) the same problem
 is solved by the condensed SQP of :mod:`tubeherd.control.sqp`: the
 state is then the robots' 6 (the markers and the object follow from them by
 q[k] = q[0] + J (psi[k] - psi[0]), the horizon sum of (2) or (6)), each term is
@@ -49,6 +49,10 @@ __all__ = ["SOLVERS", "MPCResult", "EnvelopingProblem", "TransportProblem"]
 
 #: The solvers of the problems (:data:`tubeherd.config.Solver`).
 SOLVERS = get_args(Solver)
+
+#: The real-time iteration stops after the first SQP step when no input moved by
+#: more than this share of its range (else it iterates on, to convergence).
+RTI_STEP = 0.1
 
 
 @dataclass(frozen=True)
@@ -360,9 +364,10 @@ class _MultipleShootingProblem:
     ) -> dict:
         """Solve by the condensed SQP from the inputs of ``w0``; the result as :meth:`_run`'s.
 
-        A real-time iteration takes one SQP step from a warm start; without one (the
-        first solve of a stage) it iterates to convergence, so that the steps that
-        follow start from an optimal plan.
+        A real-time iteration takes one SQP step from a warm start when that step
+        changes no input by more than :data:`RTI_STEP` of its range, and iterates
+        to convergence otherwise (without a warm start, the first solve of a stage,
+        always), so that it starts from an optimal plan and follows it.
         """
         N, nx, nu = self.N, self.nx, self.n_u
         stride = nx + nu
@@ -380,7 +385,8 @@ class _MultipleShootingProblem:
             ub,
             lbx[nx:stride],
             ubx[nx:stride],
-            max_iter=1 if self.solver_name == "rti" and warm else c.max_iter,
+            max_iter=c.max_iter,
+            rti_step=RTI_STEP if self.solver_name == "rti" and warm else None,
             tol=self._sqp_tol,
             max_time=c.max_cpu_time,
         )

@@ -25,7 +25,8 @@ Hessian of the Lagrangian where it is positive definite (see
 input term is), by DAQP (a dual active-set solver for small dense QPs).
 The step is globalised by a backtracking line search on the l1 merit function
 f + mu * sum(violation). A real-time iteration (``max_iter=1``) takes the full
-step of one QP.
+step of one QP; with ``rti_step`` it does so whenever that step is small and
+iterates on otherwise.
 """
 
 from __future__ import annotations
@@ -310,6 +311,7 @@ class CondensedSQP:
         max_iter: int = 50,
         tol: float = 1e-6,
         max_time: float = np.inf,
+        rti_step: float | None = None,
     ) -> SQPOutcome:
         """Minimise f(U) from U0.
 
@@ -327,6 +329,11 @@ class CondensedSQP:
             Input box.
         max_iter : int
             SQP iterations (1: a real-time iteration).
+        rti_step : float, optional
+            Stop after any step that changes no input by more than this share of
+            its range, taking it in full (a real-time iteration while the plan
+            changes little; more iterations when it changes much, e.g. when an
+            obstacle comes into view).
         tol : float
             Converged when the QP step's largest input change is at most ``tol``
             (times the input range) and the constraints hold to 1e-6.
@@ -356,7 +363,7 @@ class CondensedSQP:
             D, lam = qp
             mu = max(mu, 2.0 * float(np.max(np.abs(lam), initial=0.0)))
             step = float(np.max(np.abs(D) / scale))
-            if max_iter == 1:  # real-time iteration: the full step
+            if max_iter == 1 or (rti_step is not None and step <= rti_step):  # RTI: full step
                 U = U + D
                 X, f, c = self._evaluate(x0, U, p)
                 viol = float(self._violation(c, lbf, ubf).sum())
