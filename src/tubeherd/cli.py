@@ -396,11 +396,27 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _show_progress_notes() -> None:
+    """The library's one-time notes (a compile of the MPC functions) on stderr."""
+    import logging
+
+    class Stderr(logging.Handler):  # sys.stderr as it is when a note comes
+        def emit(self, record: logging.LogRecord) -> None:
+            print(f"tubeherd: {record.getMessage()}", file=sys.stderr)
+
+    log = logging.getLogger("tubeherd")
+    if not log.handlers:
+        log.addHandler(Stderr())
+        log.setLevel(logging.INFO)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from tubeherd.sim import SimulationDiverged
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    if not (getattr(args, "quiet", False) or getattr(args, "json", False)):
+        _show_progress_notes()
     try:
         return int(args.func(args))
     except UsageError as e:

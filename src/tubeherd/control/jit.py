@@ -26,6 +26,7 @@ Where no C compiler is found, :func:`compiled_nlp` returns None after a
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
@@ -43,6 +44,8 @@ __all__ = [
     "compiled_functions",
     "COMPILE_COUNT",
 ]
+
+_log = logging.getLogger(__name__)
 
 #: Compilations run by this process (the tests check that a cached problem adds none).
 COMPILE_COUNT = {"n": 0}
@@ -143,6 +146,11 @@ def _compiled(generate, name: str) -> Path | None:  # noqa: ANN001
         if lib.exists():
             return lib
         tmp_lib = Path(tmp) / "out.so"
+        _log.info(
+            "compiling the MPC functions %s into %s (once for this problem structure)",
+            name,
+            directory,
+        )
         proc = subprocess.run(
             [cc, *_FLAGS, str(c_file), "-o", str(tmp_lib), "-lm"],
             capture_output=True,
