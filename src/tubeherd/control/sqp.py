@@ -261,14 +261,19 @@ class CondensedSQP:
 
     @staticmethod
     def _qp_solve(H, g, A, dlo, dhi, clo, chi, lam):  # noqa: ANN001, ANN205
-        """The QP step D and the multipliers (all constraints; 0 for the screened out).
+        """The QP step D, the multipliers (all constraints; 0 for the screened out) and
+        whether the constraints had to be softened.
 
         Only the path constraints near activity are passed to DAQP: those active
         in the previous QP and those with a slack below what a change of a tenth
         of the input box could use up (|A| |D|max / 10); a screened-out row that
         the step violates is added and the QP re-solved, so the step is the
         QP's with all rows.
-        The linearised constraints are softened when they are inconsistent.
+        The linearised constraints are softened when they are inconsistent (their
+        multipliers are then on the scale of the slack penalty, not the problem's).
+        DAQP's primal tolerance is 1e-10: at its default 1e-6 a step could break a
+        kept row by that much, which on (22f) (of order 1e-3) made the predicted
+        merit slope wrong and stalled the line search.
         """
         n = H.shape[0]
         reach = np.abs(A) @ (0.1 * (dhi - dlo))
@@ -280,11 +285,12 @@ class CondensedSQP:
             bl = np.concatenate([dlo, clo[rows]])
             bu = np.concatenate([dhi, chi[rows]])
             ds = None if lam is None else np.concatenate([lam[:n], lam[n:][rows]])
-            D, _, flag, info = daqp.solve(H, g, A[rows], bu, bl, dual_start=ds)
-            if flag not in _QP_OK:
+            D, _, flag, info = daqp.solve(H, g, A[rows], bu, bl, dual_start=ds, primal_tol=1e-10)
+            softened = flag not in _QP_OK
+            if softened:
                 sense = np.zeros(bu.size, dtype=np.int32)
                 sense[n:] = 8  # soft
-                D, _, flag, info = daqp.solve(H, g, A[rows], bu, bl, sense)
+                D, _, flag, info = daqp.solve(H, g, A[rows], bu, bl, sense, primal_tol=1e-10)
                 if flag not in _QP_OK:
                     return None
             D = np.asarray(D)
@@ -296,7 +302,7 @@ class CondensedSQP:
         full = np.zeros(n + A.shape[0])
         full[:n] = np.asarray(info["lam"])[:n]
         full[n + rows] = np.asarray(info["lam"])[n:]
-        return D, full
+        return D, full, softened
 
     def solve(
         self,
@@ -338,9 +344,9 @@ class CondensedSQP:
             Converged when the QP step's largest input change is at most ``tol``
             (times the input range) and the constraints hold to 1e-6.
         max_time : float
-            Wall-time limit, s (checked between iterations).
+            CPU-time limit, s (checked between iterations).
         """
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         N, nu = self.N, self.nu
         lo, hi = np.tile(u_lo, N), np.tile(u_hi, N)
         scale = np.maximum(hi - lo, 1e-12)
@@ -360,30 +366,41 @@ class CondensedSQP:
             if qp is None:
                 status = "QP failed"
                 break
-            D, lam = qp
-            mu = max(mu, 2.0 * float(np.max(np.abs(lam), initial=0.0)))
+            D, lam, softened = qp
+            if softened:  # slack-scaled multipliers: neither the penalty nor the Hessian's
+                lam = None
+            else:
+                mu = max(mu, 2.0 * float(np.max(np.abs(lam), initial=0.0)))
             step = float(np.max(np.abs(D) / scale))
-            if max_iter == 1 or (rti_step is not None and step <= rti_step):  # RTI: full step
-                U = U + D
-                X, f, c = self._evaluate(x0, U, p)
-                viol = float(self._violation(c, lbf, ubf).sum())
-                success, status = True, "real-time iteration"
-                break
+            if max_iter == 1 or (rti_step is not None and step <= rti_step):
+                # real-time iteration: the full step, kept if it is feasible (else iterate)
+                Ut = U + D
+                Xt, ft, ct = self._evaluate(x0, Ut, p)
+                vt = float(self._violation(ct, lbf, ubf).sum())
+                if max_iter == 1 or vt <= 1e-6:
+                    U, X, f, c, viol = Ut, Xt, ft, ct, vt
+                    success = viol <= 1e-6
+                    status = "real-time iteration" + ("" if success else ", infeasible")
+                    break
             merit = f + mu * viol
             slope = float(g @ D) - mu * viol
-            alpha = 1.0
-            while True:
+            alpha, accepted = 1.0, False
+            while alpha >= 1e-6:
                 Ut = U + alpha * D
                 Xt, ft, ct = self._evaluate(x0, Ut, p)
                 vt = float(self._violation(ct, lbf, ubf).sum())
-                if ft + mu * vt <= merit + 1e-4 * alpha * min(slope, 0.0) or alpha < 1e-3:
+                if ft + mu * vt <= merit + 1e-4 * alpha * min(slope, 0.0):
+                    accepted = True
                     break
                 alpha *= 0.5
+            if not accepted:  # no decrease along the QP step: stop at the current iterate
+                status = "line search failed"
+                break
             U, X, f, c, viol = Ut, Xt, ft, ct, vt
             if step <= tol and viol <= 1e-6:  # the full QP step, not the damped one
                 success, status = True, "converged"
                 break
-            if time.perf_counter() - t0 > max_time:
+            if time.process_time() - cpu0 > max_time:
                 status = "time limit"
                 break
         return SQPOutcome(
