@@ -274,6 +274,23 @@ def test_infeasible_start_returns_failure(solver):
     assert not bad.success
 
 
+def test_real_time_iteration_never_reports_an_infeasible_step_as_success():
+    """Warm-started where (7e) cannot hold at k = 1 (the robots 0.30 m apart along x,
+    both facing +y: in one 0.15 s step they turn at most 0.06 rad, so they close the gap
+    by under 2 mm, and d_max is 0.27 m), the RTI mode iterates on and reports the
+    failure, so the controller's fallback chain runs."""
+    P = EnvelopingProblem(CTRL, ROBOTS, ARENA, M_MARKERS, n_obstacles=0, solver="rti", jit=False)
+    robots, q, J, p_t, r_t = paper_start()
+    robots = robots.copy()
+    robots[0, 0] = 0.3 + 0.26
+    cold = P.solve(robots, q, J, p_t, r_t)
+    assert cold.success and cold.constraint_violation < 1e-6
+    robots[0, 0] = 0.3 + 0.30
+    warm = P.solve(robots, q, J, p_t, r_t, warm=cold, shift=0)
+    assert not warm.success
+    assert warm.constraint_violation > 1e-4
+
+
 # ----------------------------------------------------------------------- transport
 
 
