@@ -243,6 +243,24 @@ class _MPCController:
         self._plan_index += 1
         return np.array(u, dtype=float)
 
+    def _record(
+        self, solved: bool, res: MPCResult | None, fallback: str, predicted: str, **fields
+    ) -> np.ndarray:
+        """The command of this period, kept with the period's :class:`StepRecord` in
+        ``last``; ``predicted`` names the plan's quantity predicted for the next
+        observation ("markers" or "p_t")."""
+        u = self._next_input(res, fallback)
+        self.last = StepRecord(
+            command=u,
+            solved=solved,
+            result=res,
+            fallback=fallback,
+            predicted=self._plan_ahead(predicted),
+            excitation=self.estimator.excitation,
+            **fields,
+        )
+        return u
+
     def _plan_ahead(self, name: str) -> np.ndarray | None:
         """The current plan's prediction (``markers`` or ``p_t``) for the next period."""
         seq = None if self._plan is None else getattr(self._plan, name)
@@ -325,13 +343,11 @@ class EnvelopingController(_MPCController):
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)
-        u = self._next_input(res, fallback)
-        next_pred = self._plan_ahead("markers")
-        self.last = StepRecord(
-            command=u,
-            solved=solved,
-            result=res,
-            fallback=fallback,
+        return self._record(
+            solved,
+            res,
+            fallback,
+            "markers",
             p_t=p_t,
             r_t=r_t,
             distance=distance,
@@ -339,10 +355,7 @@ class EnvelopingController(_MPCController):
             alpha_theta=a_theta,
             steer_active=steer,
             n_obstacles=n_obs,
-            predicted=next_pred,
-            excitation=self.estimator.excitation,
         )
-        return u
 
     def _obstacle_feedback(self, chi: np.ndarray, q: np.ndarray, obs: Observation) -> list:
         """Per nearby obstacle, the max-margin hyperplane (16) between conv = {chi_1, q_1..q_m,
@@ -394,13 +407,11 @@ class TransportController(_MPCController):
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)
-        u = self._next_input(res, fallback)
-        next_pred = self._plan_ahead("p_t")
-        self.last = StepRecord(
-            command=u,
-            solved=solved,
-            result=res,
-            fallback=fallback,
+        return self._record(
+            solved,
+            res,
+            fallback,
+            "p_t",
             p_t=p_t,
             r_t=r_t,
             distance=float(np.linalg.norm(p_t - T_z)),
@@ -408,10 +419,7 @@ class TransportController(_MPCController):
             alpha_theta=0.0,
             steer_active=False,
             n_obstacles=n_obs,
-            predicted=next_pred,
-            excitation=self.estimator.excitation,
         )
-        return u
 
 
 def object_in_loop(obs: Observation, p_t: np.ndarray, r_t: float) -> bool:

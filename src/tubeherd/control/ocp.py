@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any, get_args
 
@@ -182,6 +182,12 @@ class _MultipleShootingProblem:
             self._robot_step(x[0:3], u[0], u[1]), self._robot_step(x[3:6], u[2], u[3])
         )
 
+    def _distance(self, x: ca.SX) -> list:
+        """(7e) / (22d) as d_min^2 <= ||chi_1 - chi_2||^2 <= d_max^2 (smooth, same set)."""
+        d_lo, d_hi = self.controller.robot_distance
+        dchi = x[0:2] - x[3:5]
+        return [(ca.dot(dchi, dchi), d_lo**2, d_hi**2)]
+
     @staticmethod
     def _psi(x: ca.SX) -> ca.SX:
         """psi = [x1, y1, x2, y2] of eq. (2) from the robot part of a state."""
@@ -303,10 +309,8 @@ class _MultipleShootingProblem:
 
     def _build_sqp(
         self,
-        full_state,
+        J: ca.SX,
         residuals,
-        input_residual,
-        state_constraints,
         input_constraints,
         weights: dict[str, ca.SX],
         lbx_state: np.ndarray,
@@ -314,31 +318,37 @@ class _MultipleShootingProblem:
     ) -> None:
         """The condensed SQP of the same problem (:mod:`tubeherd.control.sqp`).
 
-        Its state is the robots' 6 (the markers or the object follow from eq. (2)
-        or (6) as ``full_state`` of them); stage k holds the input term of u_k,
-        the state terms, the bounds and the state constraints of x_{k+1}, and the
-        input constraints of (x_k, u_k) (the pulling constraint (22f)).
+        Its state is the robots' 6: the rest of the stage state (the markers or the
+        object) is x_init[6:] + J (psi - psi_init), eq. (2) or (6) summed over the
+        horizon. Stage k holds the input term of u_k, the state terms, the bounds
+        and (7e)/(22d) of x_{k+1}, and the input constraints of (x_k, u_k) (the
+        pulling constraint (22f)).
 
         Parameters
         ----------
-        full_state : callable x6 -> the problem's stage state
+        J : SX
+            J of eq. (2) or J_t of eq. (6) (parameters).
         residuals : callable full state -> dict of term name to residual list
-        input_residual : callable u -> residual list of F_u
-        state_constraints, input_constraints : callables -> lists of (g, lo, hi)
+        input_constraints : callable (x, u) -> list of (g, lo, hi)
         weights, lbx_state, ubx_state : as for :meth:`_build`
         """
         from tubeherd.control.sqp import CondensedSQP
 
         P = self._P
+        x_init = self._psyms[self._param_index("x_init")]
+
+        def full_state(x6):
+            return ca.vertcat(x6, x_init[6:] + ca.mtimes(J, self._psi(x6) - self._psi(x_init)))
+
         x, u = ca.SX.sym("x", 6), ca.SX.sym("u", self.n_u)
         x_next = self._robots_step(x, u)
         X0, X1 = full_state(x), full_state(x_next)
-        res = [ca.sqrt(weights["F_u"]) * ca.vertcat(*input_residual(u))]
+        res = [ca.sqrt(weights["F_u"]) * ca.mtimes(_root(self._settings.Q_u), u)]
         for name, r in residuals(X1).items():
             res.append(ca.sqrt(weights[name]) * ca.vertcat(*r))
         bounded = np.flatnonzero(np.isfinite(lbx_state) | np.isfinite(ubx_state))
         cons = [(X1[int(i)], None, None) for i in bounded]
-        cons += state_constraints(X1) + input_constraints(X0, u)
+        cons += self._distance(X1) + input_constraints(X0, u)
         step = ca.Function("step", [x, u, P], [x_next])
         stage = ca.Function(
             "stage", [x, u, P], [ca.vertcat(*res), ca.vertcat(*[ca.vec(e) for e, _, _ in cons])]
@@ -573,6 +583,33 @@ class _MultipleShootingProblem:
                 "objective": float("nan"),
             }
 
+    def _solve(
+        self,
+        pvec: np.ndarray,
+        x_init: np.ndarray,
+        warm: MPCResult | None,
+        shift: int | None,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+    ) -> MPCResult:
+        """Solve from the warm start; the result without ``markers`` and ``p_t``."""
+        out = self._run(pvec, self._guess(x_init, warm, shift), lbx, ubx, warm is not None)
+        states, inputs = self._split(out["w"])
+        return MPCResult(
+            inputs=inputs,
+            robots=states[:, 0:6].reshape(self.N + 1, 2, 3),
+            markers=None,
+            p_t=None,
+            states=states,
+            costs=self._costs(out["w"], pvec),
+            success=out["success"],
+            status=out["status"],
+            iterations=out["iterations"],
+            solve_time=out["solve_time"],
+            objective=out["objective"],
+            constraint_violation=self._violation(out["w"], pvec, lbx, ubx),
+        )
+
     def _violation(
         self, w: np.ndarray, pvec: np.ndarray, lbx: np.ndarray, ubx: np.ndarray
     ) -> float:
@@ -805,12 +842,6 @@ class EnvelopingProblem(_MultipleShootingProblem):
                 "F_o": self._obstacle_term(pts, s.safe_margin),
             }
 
-        d_lo, d_hi = controller.robot_distance
-
-        def state_constraints(x):
-            dchi = x[0:2] - x[3:5]
-            return [(ca.dot(dchi, dchi), d_lo**2, d_hi**2)]  # (7e)
-
         lo_r, hi_r = _robot_bounds(arena, r_e)
         lo_q = np.array([arena.xmin, arena.ymin] * m)  # (7d)
         hi_q = np.array([arena.xmax, arena.ymax] * m)
@@ -827,17 +858,13 @@ class EnvelopingProblem(_MultipleShootingProblem):
             dynamics,
             state_terms,
             lambda u: costs.F_u(u, s.Q_u),
-            lambda x, u, k: state_constraints(x) if k >= 1 else [],
+            lambda x, u, k: self._distance(x) if k >= 1 else [],  # (7e)
             weights,
             lbx,
             ubx,
         )
         if self.solver_name in ("sqp", "rti"):
-            x_init = self._psyms[self._param_index("x_init")]
-            L_d, L_u = _root(s.K_d), _root(s.Q_u)
-
-            def full_state(x6):  # eq. (2) summed over the horizon
-                return ca.vertcat(x6, x_init[6:] + ca.mtimes(J, self._psi(x6) - self._psi(x_init)))
+            L_d = _root(s.K_d)
 
             def residuals(x):
                 chi1, chi2, q = x[0:2], x[3:5], x[6:]
@@ -849,16 +876,7 @@ class EnvelopingProblem(_MultipleShootingProblem):
                     "F_o": self._obstacle_residuals(pts, s.safe_margin),
                 }
 
-            self._build_sqp(
-                full_state,
-                residuals,
-                lambda u: [ca.mtimes(L_u, u)],
-                state_constraints,
-                lambda x, u: [],
-                weights,
-                lbx,
-                ubx,
-            )
+            self._build_sqp(J, residuals, lambda x, u: [], weights, lbx, ubx)
 
     def solve(
         self,
@@ -930,24 +948,8 @@ class EnvelopingProblem(_MultipleShootingProblem):
             **self._obstacle_values(obstacles, m + 2),
         }
         pvec = self._pack(values)
-        w0 = self._guess(x_init, warm, shift)
-        lbx, ubx = self._lbx, self._ubx
-        out = self._run(pvec, w0, lbx, ubx, warm is not None)
-        states, inputs = self._split(out["w"])
-        return MPCResult(
-            inputs=inputs,
-            robots=states[:, 0:6].reshape(N + 1, 2, 3),
-            markers=states[:, 6:].reshape(N + 1, m, 2),
-            p_t=None,
-            states=states,
-            costs=self._costs(out["w"], pvec),
-            success=out["success"],
-            status=out["status"],
-            iterations=out["iterations"],
-            solve_time=out["solve_time"],
-            objective=out["objective"],
-            constraint_violation=self._violation(out["w"], pvec, lbx, ubx),
-        )
+        result = self._solve(pvec, x_init, warm, shift, self._lbx, self._ubx)
+        return replace(result, markers=result.states[:, 6:].reshape(N + 1, m, 2))
 
 
 # ------------------------------------------------------------------------- transport
@@ -1023,19 +1025,13 @@ class TransportProblem(_MultipleShootingProblem):
                 "F_o": self._obstacle_term([chi1, pt, chi2], s.safe_margin),  # (24)
             }
 
-        d_lo, d_hi = controller.robot_distance
-
-        def state_constraints(x):
-            dchi = x[0:2] - x[3:5]
-            return [(ca.dot(dchi, dchi), d_lo**2, d_hi**2)]  # (22d)
-
         def input_constraints(x, u):
             _, dp = object_step(x, u)
             pull = (x[0] - x[3]) * dp[1] - (x[1] - x[4]) * dp[0]  # (22f) times ||chi1-chi2||
             return [(pull, 0.0, np.inf)]
 
         def path(x, u, k):
-            return (state_constraints(x) if k >= 1 else []) + (
+            return (self._distance(x) if k >= 1 else []) + (  # (22d)
                 input_constraints(x, u) if u is not None else []
             )
 
@@ -1048,13 +1044,7 @@ class TransportProblem(_MultipleShootingProblem):
             nx, dynamics, state_terms, lambda u: costs.F_u(u, s.Q_u), path, weights, lbx, ubx
         )
         if self.solver_name in ("sqp", "rti"):
-            x_init = self._psyms[self._param_index("x_init")]
-            L_d, L_u = _root(s.K_d), _root(s.Q_u)
-
-            def full_state(x6):  # eq. (6) summed over the horizon
-                return ca.vertcat(
-                    x6, x_init[6:8] + ca.mtimes(J_t, self._psi(x6) - self._psi(x_init))
-                )
+            L_d = _root(s.K_d)
 
             def residuals(x):
                 chi1, chi2, pt = x[0:2], x[3:5], x[6:8]
@@ -1063,16 +1053,7 @@ class TransportProblem(_MultipleShootingProblem):
                     "F_o": self._obstacle_residuals([chi1, pt, chi2], s.safe_margin),  # (24)
                 }
 
-            self._build_sqp(
-                full_state,
-                residuals,
-                lambda u: [ca.mtimes(L_u, u)],
-                state_constraints,
-                input_constraints,
-                weights,
-                lbx,
-                ubx,
-            )
+            self._build_sqp(J_t, residuals, input_constraints, weights, lbx, ubx)
 
     def solve(
         self,
@@ -1134,20 +1115,5 @@ class TransportProblem(_MultipleShootingProblem):
             i = k * stride + 6
             lbx[i : i + 2] = [self.arena.xmin + r_t, self.arena.ymin + r_t]
             ubx[i : i + 2] = [self.arena.xmax - r_t, self.arena.ymax - r_t]
-        w0 = self._guess(x_init, warm, shift)
-        out = self._run(pvec, w0, lbx, ubx, warm is not None)
-        states, inputs = self._split(out["w"])
-        return MPCResult(
-            inputs=inputs,
-            robots=states[:, 0:6].reshape(N + 1, 2, 3),
-            markers=None,
-            p_t=states[:, 6:8],
-            states=states,
-            costs=self._costs(out["w"], pvec),
-            success=out["success"],
-            status=out["status"],
-            iterations=out["iterations"],
-            solve_time=out["solve_time"],
-            objective=out["objective"],
-            constraint_violation=self._violation(out["w"], pvec, lbx, ubx),
-        )
+        result = self._solve(pvec, x_init, warm, shift, lbx, ubx)
+        return replace(result, p_t=result.states[:, 6:8])
