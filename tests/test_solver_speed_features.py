@@ -128,3 +128,51 @@ def test_opti_baseline_reaches_the_same_objective(recorded, kind):
     base = OptiProblem(ref, kind).solve(p)
     assert ours.success and base["success"]
     assert base["objective"] == pytest.approx(ours.objective, rel=1e-4, abs=1e-6)
+
+
+def test_floor_problem_fatrop_matches_ipopt_and_meets_its_constraints():
+    """The minimal OCP of the solver-floor probe is solved right, so its timings are of a solve."""
+    import casadi as ca
+
+    from tubeherd.bench.solver import _FLOOR_STARTS, minimal_ocp
+
+    ocp = minimal_ocp(30)
+    x0, goal = _FLOOR_STARTS[3]
+    guess = np.concatenate([np.concatenate([x0, np.zeros(4)])] * 30 + [x0])
+    bounds = {k: ocp[k] for k in ("lbx", "ubx", "lbg", "ubg")}
+    p = np.concatenate([x0, goal])
+    opts = {"print_time": False, "error_on_fail": False}
+    fatrop = ca.nlpsol(
+        "f",
+        "fatrop",
+        ocp["nlp"],
+        {
+            **opts,
+            "structure_detection": "auto",
+            "equality": ocp["equality"],
+            "fatrop": {"print_level": 0},
+        },
+    )
+    ipopt = ca.nlpsol("i", "ipopt", ocp["nlp"], {**opts, "ipopt": {"print_level": 0, "sb": "yes"}})
+    a = fatrop(x0=guess, p=p, **bounds)
+    b = ipopt(x0=guess, p=p, **bounds)
+    assert fatrop.stats()["success"] and ipopt.stats()["success"]
+    assert float(a["f"]) == pytest.approx(float(b["f"]), rel=1e-5)
+    w = np.asarray(a["x"]).ravel()
+    X = np.array([w[k * 10 : k * 10 + 6] for k in range(31)])
+    U = np.array([w[k * 10 + 6 : k * 10 + 10] for k in range(30)])
+    d = np.linalg.norm(X[1:, 0:2] - X[1:, 3:5], axis=1)
+    assert np.all(d >= 0.12 - 1e-6) and np.all(d <= 0.27 + 1e-6)  # (7e), default limits
+    assert np.all(np.abs(U[:, [0, 2]]) <= 0.15 + 1e-8) and np.all(
+        np.abs(U[:, [1, 3]]) <= 0.4 + 1e-8
+    )
+    mid = (X[:, 0:2] + X[:, 3:5]) / 2
+    assert np.linalg.norm(mid[-1] - goal) < np.linalg.norm(mid[0] - goal) - 0.3  # it drives there
+
+
+def test_floor_hpipm_qp_equals_the_dense_solution():
+    from tubeherd.bench.solver import _FLOOR_STARTS, _hpipm_floor, minimal_ocp
+
+    out = _hpipm_floor(minimal_ocp(30), *_FLOOR_STARTS[0], repeats=1)
+    assert out["success"]
+    assert out["max_difference_from_dense"] < 1e-6

@@ -10,14 +10,17 @@ and near steady state) on one core and compares, in the same run:
 - ``tubeherd-fatrop``: the same with fatrop (the controllers' default);
 - ``tubeherd-fatrop-jit``: the same with compiled functions (cached, see
   :mod:`tubeherd.control.jit`);
-- ``tubeherd-sqp``: the condensed Gauss-Newton SQP (:mod:`tubeherd.control.sqp`),
+- ``tubeherd-sqp``: the condensed SQP (:mod:`tubeherd.control.sqp`),
   compiled;
 - ``tubeherd-rti``: its real-time iteration, one SQP step from the warm start
   while that step is small (10 % of the input range), more otherwise.
 
 Each problem is solved with the warm start the controller passed when it was
-recorded. Then a scaling table: fatrop and SQP solve times for m in {3, 5, 9,
-15} and N in {15, 30, 60} on synthetic enveloping states. With ``--closed-loop``,
+recorded; for the CasADi solvers the time per iteration is split into the
+function evaluations and the solver's own work. Then a scaling table: fatrop and
+SQP solve times for m in {3, 5, 9, 15} and N in {15, 30, 60} on synthetic
+enveloping states, and the floor of fatrop and HPIPM on this machine
+(:func:`solver_floor`, on the smallest problem of this kind). With ``--closed-loop``,
 the paper's scenarios are run with fatrop, the SQP and the RTI mode (N_s = 1):
 outcome and mission time of each.
 """
@@ -183,13 +186,17 @@ def _tubeherd(**kwargs: Any) -> Callable[[RecordedProblem, dict], dict]:
         key = (p.kind, json.dumps(p.setup, sort_keys=True))
         if key not in cache:
             cache[key] = build_problem(p, **kwargs)
-        r = cache[key].solve(**p.solve_kwargs())
-        return {
+        problem = cache[key]
+        r = problem.solve(**p.solve_kwargs())
+        out = {
             "success": r.success,
             "iterations": r.iterations,
             "solve_time": r.solve_time,
             "objective": r.objective,
         }
+        if hasattr(problem, "_solver"):  # an nlpsol: its time in function evaluations
+            out["functions_time"] = _functions_time(problem._solver.stats())
+        return out
 
     return solve
 
@@ -211,11 +218,29 @@ METHODS: dict[str, Callable[[RecordedProblem, dict], dict]] = {
 }
 
 
+def _functions_time(stats: dict[str, Any]) -> float:
+    """Wall time an nlpsol spent in its NLP functions (f, g and their derivatives), s."""
+    return float(sum(v for k, v in stats.items() if k.startswith("t_wall_nlp_")))
+
+
+def _per_iteration(rows: Sequence[dict]) -> dict[str, float]:
+    """ms per iteration over all rows; for an nlpsol, split into its function
+    evaluations and the rest (the solver's own work)."""
+    its = max(sum(r["iterations"] for r in rows), 1)
+    total = 1e3 * sum(r["solve_time"] for r in rows) / its
+    out = {"ms_per_iteration": total}
+    if rows and all("functions_time" in r for r in rows):
+        functions = 1e3 * sum(r["functions_time"] for r in rows) / its
+        out.update(functions_ms_per_iteration=functions, solver_ms_per_iteration=total - functions)
+    return out
+
+
 def _stats(rows: Sequence[dict]) -> dict[str, Any]:
     ms = np.array([1e3 * r["solve_time"] for r in rows])
     ok = np.array([r["success"] for r in rows])
     conv = ms[ok] if ok.any() else ms
     return {
+        **_per_iteration(rows),
         "n": len(rows),
         "median_ms": float(np.median(ms)),
         "p95_ms": float(np.percentile(ms, 95)),
@@ -275,6 +300,18 @@ def bench_solver(
         result["speedup_default_vs_baseline"] = base["median_ms"] / dflt["median_ms"]
     if scaling:
         result["scaling"] = scaling_table(quiet=quiet)
+    result["floor"] = solver_floor(quiet=quiet)
+    if dflt and "solver_ms_per_iteration" in result["floor"]["fatrop"]:
+        # what the default's iterations cost inside fatrop alone, at the floor's rate
+        result["floor"]["default_median_ms_at_floor"] = (
+            dflt["iterations_median"] * result["floor"]["fatrop"]["solver_ms_per_iteration"]
+        )
+        if not quiet:
+            print(
+                f"the default takes {dflt['iterations_median']:.0f} iterations (median): at that "
+                f"rate {result['floor']['default_median_ms_at_floor']:.1f} ms inside fatrop alone",
+                flush=True,
+            )
     return result
 
 
@@ -285,6 +322,13 @@ def _print_row(e: dict) -> None:
         f"failures {e['failures']}/{e['n']}",
         flush=True,
     )
+    split = ""
+    if "solver_ms_per_iteration" in e:
+        split = (
+            f" ({e['functions_ms_per_iteration']:.3f} in function evaluations, "
+            f"{e['solver_ms_per_iteration']:.3f} inside the solver)"
+        )
+    print(f"{'':22s} per iteration {e['ms_per_iteration']:.3f} ms{split}", flush=True)
     for k, s in e["by_kind"].items():
         print(
             f"{'':22s} {k:9s} median {s['median_ms']:8.2f}  p95 {s['p95_ms']:8.2f}  "
@@ -357,6 +401,181 @@ def scaling_table(
                 f"{r['converged']}/{r['repeats']}"
             )
     return rows
+
+
+def minimal_ocp(N: int = 30, dt: float = 0.15) -> dict[str, Any]:
+    """The smallest problem of the kind of (7): two unicycles (1) (midpoint rule), 6 states
+    and 4 inputs per stage, the input box (7b) and the robot distance (7e) with the
+    default limits, and the cost ||(chi_1 + chi_2) / 2 - p_goal||^2 + 0.1 ||u||^2 over
+    the stages, ordered stage by stage as fatrop and HPIPM detect it.
+
+    Returns a dict with ``nlp`` (x, f, g, p = [x_init, p_goal]), ``lbx``, ``ubx``,
+    ``lbg``, ``ubg`` and ``equality``.
+    """
+    from tubeherd.config import Controller, Robots
+
+    rob = Robots.model_fields
+    v_max, w_max = rob["v_max"].default, rob["w_max"].default
+    d_lo, d_hi = Controller.model_fields["robot_distance"].default
+    p = ca.SX.sym("p", 8)
+    X = [ca.SX.sym(f"x{k}", 6) for k in range(N + 1)]
+    U = [ca.SX.sym(f"u{k}", 4) for k in range(N)]
+
+    def step(x, u):  # noqa: ANN001, ANN202
+        out = []
+        for i, (v, w) in ((0, (u[0], u[1])), (3, (u[2], u[3]))):
+            h = x[i + 2] + w * dt / 2
+            out += [x[i] + v * dt * ca.cos(h), x[i + 1] + v * dt * ca.sin(h), x[i + 2] + w * dt]
+        return ca.vertcat(*out)
+
+    w, g, f = [], [], 0
+    lbx, ubx, lbg, ubg, equality = [], [], [], [], []
+    for k in range(N + 1):
+        w.append(X[k])
+        lbx += [-np.inf] * 6
+        ubx += [np.inf] * 6
+        if k < N:
+            w.append(U[k])
+            lbx += [-v_max, -w_max] * 2
+            ubx += [v_max, w_max] * 2
+            g.append(X[k + 1] - step(X[k], U[k]))
+            if k == 0:
+                g.append(X[0] - p[:6])
+            n_eq = 12 if k == 0 else 6
+            lbg += [0.0] * n_eq
+            ubg += [0.0] * n_eq
+            equality += [True] * n_eq
+            f += 0.1 * ca.sumsqr(U[k])
+        if k >= 1:
+            f += ca.sumsqr((X[k][0:2] + X[k][3:5]) / 2 - p[6:8])
+            g.append(ca.sumsqr(X[k][0:2] - X[k][3:5]))
+            lbg.append(d_lo**2)
+            ubg.append(d_hi**2)
+            equality.append(False)
+    nlp = {"x": ca.vertcat(*w), "f": f, "g": ca.vertcat(*g), "p": p}
+    return {"nlp": nlp, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg, "equality": equality}
+
+
+#: Start states and goals of :func:`solver_floor`: robots 0.2 m apart facing the goal.
+_FLOOR_STARTS = [
+    (np.array([0.5, 0.3, 0.0, 0.5, 0.5, 0.0]), np.array([1.0, 0.4 + 0.02 * i])) for i in range(10)
+]
+
+
+def solver_floor(N: int = 30, quiet: bool = False) -> dict[str, Any]:
+    """What the solvers in the CasADi wheel cost on this machine, on :func:`minimal_ocp`.
+
+    fatrop: ms per iteration, split into the function evaluations and the rest
+    (inside fatrop); HPIPM: one QP of the same structure (the problem's
+    linearisation at its start), ms per QP and per interior-point iteration.
+    The floor of any solve of problems (7) and (22) with these solvers, whatever
+    their function evaluations cost.
+    """
+    ocp = minimal_ocp(N)
+    nlp, bounds = ocp["nlp"], {k: ocp[k] for k in ("lbx", "ubx", "lbg", "ubg")}
+    opts = {
+        "structure_detection": "auto",
+        "equality": ocp["equality"],
+        "fatrop": {"print_level": 0, "tol": 1e-6},
+        "print_time": False,
+        "error_on_fail": False,
+    }
+    fatrop = ca.nlpsol("floor", "fatrop", nlp, opts)
+    rows = []
+    for x0, goal in _FLOOR_STARTS:
+        guess = np.concatenate([np.concatenate([x0, np.zeros(4)])] * N + [x0])
+        t0 = time.perf_counter()
+        fatrop(x0=guess, p=np.concatenate([x0, goal]), **bounds)
+        elapsed = time.perf_counter() - t0
+        st = fatrop.stats()
+        rows.append(
+            {
+                "success": bool(st["success"]),
+                "iterations": int(st["iter_count"]),
+                "solve_time": elapsed,
+                "functions_time": _functions_time(st),
+            }
+        )
+    out: dict[str, Any] = {
+        "N": N,
+        "fatrop": {
+            **_per_iteration(rows),
+            "iterations_median": float(np.median([r["iterations"] for r in rows])),
+            "converged": sum(r["success"] for r in rows),
+            "solves": len(rows),
+        },
+    }
+    out["hpipm"] = _hpipm_floor(ocp, *_FLOOR_STARTS[0])
+    if not quiet:
+        fa, hp = out["fatrop"], out["hpipm"]
+        print(
+            f"\nsolver floor on this machine (two unicycles, N = {N}, 6 states, 4 inputs):\n"
+            f"fatrop  {fa['ms_per_iteration']:.3f} ms per iteration "
+            f"({fa['solver_ms_per_iteration']:.3f} inside fatrop), "
+            f"{fa['iterations_median']:.0f} iterations, {fa['converged']}/{fa['solves']} converged\n"
+            f"HPIPM   {hp['ms_per_qp']:.3f} ms per QP, {hp['iterations']} interior-point "
+            f"iterations ({hp['ms_per_qp'] / max(hp['iterations'], 1):.3f} ms each)",
+            flush=True,
+        )
+    return out
+
+
+def _hpipm_floor(
+    ocp: dict[str, Any], x0: np.ndarray, goal: np.ndarray, repeats: int = 200
+) -> dict[str, Any]:
+    """One QP of :func:`minimal_ocp` (the Hessian of its cost, the constraints linearised
+    at the guess x_k = x0, u_k = 0) solved by CasADi's HPIPM: ms per QP, its
+    iterations, and the largest difference from the same QP solved densely by DAQP."""
+    import daqp
+
+    nlp = ocp["nlp"]
+    x, p = nlp["x"], nlp["p"]
+    N = (x.numel() - 6) // 10
+    guess = np.concatenate([np.concatenate([x0, np.zeros(4)])] * N + [x0])
+    lin = ca.Function(
+        "lin",
+        [x, p],
+        [ca.hessian(nlp["f"], x)[0], ca.gradient(nlp["f"], x), ca.jacobian(nlp["g"], x), nlp["g"]],
+    )
+    H, grad, A, gv = lin(guess, np.concatenate([x0, goal]))
+    gv = np.asarray(gv).ravel()
+    big = 1e9  # HPIPM and DAQP take finite bounds
+    args = {
+        "h": H,
+        "g": grad,
+        "a": A,
+        "lba": np.asarray(ocp["lbg"]) - gv,
+        "uba": np.asarray(ocp["ubg"]) - gv,
+        "lbx": np.maximum(np.asarray(ocp["lbx"]), -big) - guess,
+        "ubx": np.minimum(np.asarray(ocp["ubx"]), big) - guess,
+    }
+    qp = ca.conic(
+        "floor_qp", "hpipm", {"h": H.sparsity(), "a": A.sparsity()}, {"error_on_fail": False}
+    )
+    args = {k: ca.DM(v) for k, v in args.items()}
+    sol = qp(**args)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        qp(**args)
+    elapsed = (time.perf_counter() - t0) / repeats
+    st = qp.stats()
+    dense = {k: np.asarray(ca.densify(v)) for k, v in args.items()}
+    ref, _, flag, _ = daqp.solve(
+        dense["h"],
+        dense["g"].ravel(),
+        dense["a"],
+        np.concatenate([dense["ubx"].ravel(), dense["uba"].ravel()]),
+        np.concatenate([dense["lbx"].ravel(), dense["lba"].ravel()]),
+        primal_tol=1e-10,
+    )
+    return {
+        "ms_per_qp": 1e3 * elapsed,
+        "iterations": int(st.get("iter_count", 0)),
+        "success": bool(st.get("success", False)),
+        "max_difference_from_dense": float(np.max(np.abs(np.asarray(sol["x"]).ravel() - ref)))
+        if flag == 1
+        else float("nan"),
+    }
 
 
 #: The closed-loop variants of ``--closed-loop``: name, solver, N_s.
