@@ -15,8 +15,8 @@ demo: $(STAMP)
 	MPLBACKEND=Agg .venv/bin/tubeherd demo --out out/demo
 
 test: $(STAMP)
-	.venv/bin/ruff check src tests
-	.venv/bin/ruff format --check src tests
+	.venv/bin/ruff check src tests examples
+	.venv/bin/ruff format --check src tests examples
 	MPLBACKEND=Agg OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -q
 
 clean:

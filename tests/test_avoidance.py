@@ -5,17 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tubeherd.avoidance import (
+from tubeherd.avoidance import nearby_obstacles
+from tubeherd.avoidance.apf import apf_potential, closest_obstacle_points
+from tubeherd.avoidance.maxmargin import (
     Hyperplane,
-    apf_potential,
     bump,
-    closest_obstacle_points,
     hyperplanes,
     max_margin_hyperplane,
-    nearby_obstacles,
     obstacle_term,
 )
-from tubeherd.geometry import convex_hull, polygon_distance, rotation
+from tubeherd.model.geometry import convex_hull, polygon_distance, rotation
 
 METHODS = ["exact", "qp"]
 SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])

@@ -9,8 +9,8 @@ import pytest
 import yaml
 
 from tubeherd.cli import main
-from tubeherd.config import ScenarioError, apply_overrides, load_scenario, parse_scenario
-from tubeherd.system import max_object_radius
+from tubeherd.model.kinematics import max_object_radius
+from tubeherd.scenario import ScenarioError, apply_overrides, load_scenario, parse_scenario
 
 from .conftest import BASE, SCENARIOS
 

@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tubeherd.estimation import (
+from tubeherd.model.estimation import (
     BroydenJacobian,
     LeastSquaresJacobian,
     make_estimator,
     marker_prior,
     object_prior,
 )
-from tubeherd.system import arc_tube_markers
+from tubeherd.model.kinematics import arc_tube_markers
 
 
 def test_priors() -> None:

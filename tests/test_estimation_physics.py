@@ -45,7 +45,7 @@ from tubeherd.bench.estimation import (
     record,
     summarise,
 )
-from tubeherd.config import load_scenario
+from tubeherd.scenario import load_scenario
 
 from .conftest import SCENARIOS
 

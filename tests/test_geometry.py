@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull, Delaunay, cKDTree
 
-from tubeherd.geometry import (
+from tubeherd.core import Rect
+from tubeherd.model.geometry import (
     convex_hull,
     from_frame,
     minimum_enclosing_circle,
@@ -20,7 +21,6 @@ from tubeherd.geometry import (
     rotation,
     to_frame,
 )
-from tubeherd.types import Rect
 
 
 def brute_force_mec(pts: np.ndarray) -> tuple[np.ndarray, float]:

@@ -10,10 +10,11 @@ import pytest
 from PIL import Image
 
 from tubeherd.cli import main
-from tubeherd.config import load_scenario, parse_scenario
-from tubeherd.report import make_figures
-from tubeherd.runner import LOG_NAME, SUMMARY_NAME, Supervisor, read_log, run_mission
-from tubeherd.types import Observation, Rect
+from tubeherd.control import TransportController
+from tubeherd.core import Observation, Rect
+from tubeherd.runner import DONE, LOG_NAME, SUMMARY_NAME, Supervisor, read_log, run_mission
+from tubeherd.scenario import load_scenario, parse_scenario
+from tubeherd.viz.report import make_figures
 
 from .conftest import SCENARIOS
 
@@ -36,46 +37,88 @@ def _obs(p_t, t=0.0) -> Observation:
     )
 
 
-def test_supervisor_goes_from_enveloping_to_transport_to_delivered():
-    sup = Supervisor()
-    inside_loop = np.array([0.7, 0.45])
-    assert sup.update(_obs(inside_loop), enveloped=False) == "envelop"
-    assert sup.update(_obs(inside_loop, 1.0), enveloped=True) == "transport"
-    assert sup.update(_obs(inside_loop, 1.15), enveloped=False) == "transport"
-    assert sup.update(_obs(RECEPTACLE.center, 9.0), enveloped=False) == "delivered"
-    assert [(tr.source, tr.target) for tr in sup.transitions] == [
-        ("envelop", "transport"),
-        ("transport", "delivered"),
+class _Stage:
+    """A stage of a table for the supervisor's tests: done or regressing on cue."""
+
+    outcome = "finished"
+
+    def __init__(self, name: str):
+        self.name, self.finish, self.back = name, False, None
+
+    def done(self, obs):
+        return "cue" if self.finish else None
+
+    def regress(self, obs):
+        return self.back
+
+
+def test_supervisor_walks_the_stage_table_and_goes_back_when_told():
+    a, b, c = _Stage("a"), _Stage("b"), _Stage("c")
+    stages = {"a": a, "b": b, "c": c}
+    sup = Supervisor(["a", "b", "c"])
+    obs = _obs(np.array([0.7, 0.45]))
+    assert sup.update(obs, stages) == "a"
+    a.finish = True
+    assert sup.update(_obs(obs.robots[0, :2], 1.0), stages) == "b"
+    b.back = ("a", "lost it")
+    assert sup.update(obs, stages) == "a"  # back to a stage earlier in the table
+    b.back = None
+    assert sup.update(obs, stages) == "b"
+    b.finish = c.finish = True
+    assert sup.update(obs, stages) == "c"
+    assert sup.update(obs, stages) == DONE
+    assert [(t.source, t.target, t.reason) for t in sup.transitions] == [
+        ("a", "b", "cue"),
+        ("b", "a", "lost it"),
+        ("a", "b", "cue"),
+        ("b", "c", "cue"),
+        ("c", DONE, "cue"),
     ]
-    assert sup.transitions[0].t == 1.0 and "threshold" in sup.transitions[0].reason
-    assert "receptacle" in sup.transitions[1].reason
+    assert sup.transitions[0].t == 1.0
 
 
-def test_supervisor_returns_to_enveloping_when_the_object_escapes():
-    sup = Supervisor(stage="transport", escape_patience=3)
+def test_supervisor_refuses_a_way_forward_disguised_as_a_way_back():
+    a, b = _Stage("a"), _Stage("b")
+    a.back = ("b", "skip")
+    with pytest.raises(ValueError, match="not an earlier stage"):
+        Supervisor(["a", "b"]).update(_obs(np.zeros(2)), {"a": a, "b": b})
+    with pytest.raises(ValueError, match="distinct"):
+        Supervisor(["a", "a"])
+
+
+@pytest.fixture(scope="module")
+def transport():
+    return TransportController(load_scenario(SCENARIOS / "paper" / "fig8b.yaml"))
+
+
+def test_transport_is_done_when_p_t_is_in_the_receptacle(transport):
+    inside_loop = np.array([0.7, 0.45])
+    assert transport.done(_obs(inside_loop)) is None
+    assert transport.done(_obs(RECEPTACLE.center, 9.0)) == "p_t inside the receptacle"
+
+
+def test_transport_goes_back_to_enveloping_when_the_object_escapes(transport):
+    transport.reset()
+    patience = transport.settings.escape_patience
+    assert patience == 3
     escaped = np.array([0.7, 0.2])  # 0.2 m beyond the robots' line, outside the loop
-    assert sup.update(_obs(escaped), False) == "transport"
-    assert sup.update(_obs(escaped), False) == "transport"
-    assert sup.update(_obs(np.array([0.7, 0.45])), False) == "transport"  # back in: count resets
-    for _ in range(2):
-        assert sup.update(_obs(escaped), False) == "transport"
-    assert sup.update(_obs(escaped, 5.0), False) == "envelop"
-    assert sup.transitions[-1].reason == "the object left the tube's loop"
+    assert transport.regress(_obs(escaped)) is None
+    assert transport.regress(_obs(escaped)) is None
+    assert transport.regress(_obs(np.array([0.7, 0.45]))) is None  # back in: count resets
+    for _ in range(patience - 1):
+        assert transport.regress(_obs(escaped)) is None
+    assert transport.regress(_obs(escaped, 5.0)) == ("envelop", "the object left the tube's loop")
+    assert transport.regress(_obs(escaped)) is None  # the count starts again
 
 
-def test_supervisor_can_wait_for_the_whole_object():
+def test_transport_can_wait_for_the_whole_object():
+    sc = load_scenario(SCENARIOS / "demo.yaml")
+    assert sc.simulation.delivered_when == "object_inside"
+    ctrl = TransportController(sc)
     # p_t 1 cm inside the receptacle's right edge, the 4 cm square half out.
     edge = np.array([RECEPTACLE.xmax - 0.01, RECEPTACLE.center[1]])
-    assert Supervisor(stage="transport").update(_obs(edge), False) == "delivered"
-    sup = Supervisor(stage="transport", whole_object=True)
-    assert sup.update(_obs(edge), False) == "transport"
-    assert sup.update(_obs(edge - [0.02, 0.0]), False) == "delivered"
-    assert sup.transitions[-1].reason == "the whole object inside the receptacle"
-
-
-def test_supervisor_stops_after_enveloping_when_asked():
-    sup = Supervisor(until="envelop")
-    assert sup.update(_obs(np.array([0.7, 0.45])), enveloped=True) == "done"
+    assert ctrl.done(_obs(edge)) is None
+    assert ctrl.done(_obs(edge - [0.02, 0.0])) == "the whole object inside the receptacle"
 
 
 @pytest.fixture(scope="module")
@@ -139,7 +182,7 @@ def test_the_log_holds_every_step_and_the_stage_transitions(fig8b_mission):
     t = np.array([r["t"] for r in steps])
     assert np.allclose(np.diff(t), sc.simulation.control_period, atol=1e-9)
     stages = [r["stage"] for r in steps]
-    assert stages[0] == "envelop" and stages[-1] == "delivered" and "transport" in stages
+    assert stages[0] == "envelop" and stages[-1] == DONE and "transport" in stages
     solved = [r for r in steps if r.get("solver", {}).get("solved")]
     assert len(solved) == s["solver"]["n_solves"] - s["solver"]["retries"]
     for r in solved:

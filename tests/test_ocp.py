@@ -3,18 +3,20 @@ condensed Gauss-Newton SQP (interpreted here; its compiled form in test_solver_s
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
-from tubeherd.config import Controller, Robots
-from tubeherd.control import costs
-from tubeherd.control.ocp import EnvelopingProblem, MPCResult, TransportProblem
-from tubeherd.types import Rect
+from tubeherd.avoidance.maxmargin import d_hyperplane
+from tubeherd.control import EnvelopingProblem, MPCResult, TransportProblem
+from tubeherd.control.mpc import terms
+from tubeherd.core import Rect
+from tubeherd.scenario import ControllerSettings, Robots
 
 M_MARKERS = 3
 TOL = 1e-6
 ARENA = Rect(0.0, 0.0, 1.4, 0.8)
-CTRL = Controller(max_cpu_time=60.0)  # iterations, not the machine, bound the solves here
+CTRL = ControllerSettings(max_cpu_time=60.0)  # iterations, not the machine, bound the solves here
 ROBOTS = Robots(initial=((0.5, 0.25, np.pi / 2), (0.3, 0.25, np.pi / 2)))
 
 
@@ -42,9 +44,9 @@ def paper_start(m: int = M_MARKERS):
 
 def steer_weight(robots, q, J, p_t, m=M_MARKERS) -> float:
     chi = robots[:, :2]
-    gd = costs.grad_F_d(chi, q, p_t, CTRL.envelop.K_d, J, m)
-    gt = costs.grad_F_theta(chi, q[(m - 1) // 2], p_t, J, m)
-    return costs.alpha_theta(CTRL.envelop.alpha_d, gd, gt)
+    gd = terms.grad_F_d(chi, q, p_t, CTRL.envelop.K_d, J, m)
+    gt = terms.grad_F_theta(chi, q[(m - 1) // 2], p_t, J, m)
+    return terms.alpha_theta(CTRL.envelop.alpha_d, gd, gt)
 
 
 SOLVERS = ("fatrop", "ipopt", "sqp")
@@ -123,14 +125,15 @@ def test_enveloping_solution_satisfies_constraints_and_approaches(
     assert res.constraint_violation < TOL
 
     def fd(k):
-        pv = costs.p_v(res.robots[k, 0, :2], res.robots[k, 1, :2], res.markers[k])
-        return float(costs.F_d(pv, p_t, CTRL.envelop.K_d))
+        pv = terms.p_v(res.robots[k, 0, :2], res.robots[k, 1, :2], res.markers[k])
+        return terms.value(terms.residual_distance(pv, p_t, CTRL.envelop.K_d))
 
     assert fd(CTRL.horizon) < 0.5 * fd(0)
     # the steer term turned the open side toward the object
     M = (M_MARKERS - 1) // 2
-    F_theta_end = float(
-        costs.F_theta(res.robots[-1, 0, :2], res.robots[-1, 1, :2], res.markers[-1, M], p_t)
+    F_theta_end = terms.value(
+        terms.residual_steer(res.robots[-1, 0, :2], res.robots[-1, 1, :2], res.markers[-1, M], p_t),
+        offset=1.0,
     )
     assert F_theta_end < -0.95
     # the reported terms add up to the objective
@@ -194,7 +197,7 @@ def test_obstacle_hyperplane_keeps_the_system_on_its_side(env_problems, env_solu
 
     def d_all(res):
         pts = np.concatenate([res.robots[:, :, :2], res.markers], axis=1).reshape(-1, 2)
-        return np.array([float(costs.d_hyperplane(h, w, b)) for h in pts])
+        return np.array([float(d_hyperplane(ca.DM(h), ca.DM(w), b)) for h in pts])
 
     free = env_solutions["fatrop"]
     assert d_all(free).min() < 0  # without the obstacle term the system would cross H_-
@@ -225,8 +228,8 @@ def test_warm_start_takes_no_more_iterations(env_problems, env_solutions):
 def test_warm_start_guess_is_the_shifted_solution(env_problems, env_solutions):
     P, prev = env_problems["ipopt"], env_solutions["ipopt"]
     x_init = prev.states[4]
-    w0 = P._guess(x_init, prev, 4)
-    states, inputs = P._split(w0)
+    w0 = P.guess(x_init, prev, 4)
+    states, inputs = P.split(w0)
     np.testing.assert_allclose(states[:-4], prev.states[4:])
     np.testing.assert_allclose(states[-4:], np.repeat(prev.states[-1:], 4, axis=0))
     np.testing.assert_allclose(inputs[:-4], prev.inputs[4:])
@@ -345,6 +348,6 @@ def test_transport_obstacle_on_the_way(transport_solutions):
         res = P.solve(robots, p_t, J_t, T_z, 0.04, obstacles=[(w, b)])
         assert res.success, res.status
         pts = np.concatenate([res.robots[:, :, :2], res.p_t[:, None, :]], axis=1).reshape(-1, 2)
-        d = np.array([float(costs.d_hyperplane(h, w, b)) for h in pts])
+        d = np.array([float(d_hyperplane(ca.DM(h), ca.DM(w), b)) for h in pts])
         assert d.min() >= 0.0
         assert free.robots[:, :, 1].max() > 0.66  # the free solution would have crossed it

@@ -14,8 +14,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 from PIL import Image
 
-from tubeherd import plots
-from tubeherd.types import Observation, Rect
+from tubeherd.core import Observation, Rect
+from tubeherd.viz import plots
 
 R_E = 0.04
 ARENA = Rect(0.0, 0.0, 1.4, 0.8)

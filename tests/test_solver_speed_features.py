@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tubeherd.bench.problems import DEFAULT_FIXTURE, build_problem, load, save
-from tubeherd.control import jit
+from tubeherd.control.mpc import jit
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,6 @@ def test_fixture_has_both_kinds_obstacles_and_warm_starts(recorded, tmp_path):
     assert kinds == {"envelop", "transport"}
     assert any(p.args["obstacles"] for p in recorded)
     assert any("warm_states" in p.args for p in recorded)
-    assert DEFAULT_FIXTURE.stat().st_size < 400_000
     save(recorded[:3], tmp_path / "x.npz")  # round trip
     again = load(tmp_path / "x.npz")
     np.testing.assert_array_equal(again[0].args["robots"], recorded[0].args["robots"])

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tubeherd.config import Controller, Robots
-from tubeherd.control.ocp import EnvelopingProblem, TransportProblem
-from tubeherd.types import Rect
+from tubeherd.control import EnvelopingProblem, TransportProblem
+from tubeherd.core import Rect
+from tubeherd.scenario import ControllerSettings, Robots
 
 ARENA = Rect(0.0, 0.0, 1.4, 0.8)
 ROBOTS = Robots(initial=((0.5, 0.25, np.pi / 2), (0.3, 0.25, np.pi / 2)))
@@ -16,7 +16,7 @@ N = 5
 
 def _setup(kind: str):
     """A short-horizon problem, its SQP, parameters and a random input sequence."""
-    ctrl = Controller(horizon=N, control_steps=1)
+    ctrl = ControllerSettings(horizon=N, control_steps=1)
     robots = np.array([[0.5, 0.25, 1.4], [0.3, 0.27, 1.7]])
     if kind == "envelop":
         P = EnvelopingProblem(ctrl, ROBOTS, ARENA, 3, n_obstacles=1, solver="sqp", jit=False)
@@ -32,17 +32,17 @@ def _setup(kind: str):
         extra = dict(r_t=0.04, obstacles=[(np.array([0.0, -10.0]), 5.0)])
     # capture the arguments the problem hands to its SQP
     seen = {}
-    inner = P._sqp.solve
+    inner = P.backend.sqp.solve
 
     def spy(*args, **kwargs):
         seen["args"] = args
         return inner(*args, **kwargs)
 
-    P._sqp.solve = spy
+    P.backend.sqp.solve = spy
     P.solve(**values, **extra)
     x0, _, p, lb, ub, _, _ = seen["args"]
     U = np.random.default_rng(3).uniform(-0.05, 0.05, N * 4)
-    return P._sqp, x0, p, lb, ub, U
+    return P.backend.sqp, x0, p, lb, ub, U
 
 
 def _derivatives(S, x0, p, U, mu):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tubeherd.system import (
+from tubeherd.model.kinematics import (
     arc_tube_markers,
     body_angle,
     max_object_radius,

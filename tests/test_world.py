@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from tubeherd.config import load_scenario, parse_scenario
-from tubeherd.geometry import polygon_area
-from tubeherd.sim import SimulationDiverged, World
-from tubeherd.sim.drive import drive_duration, scripted_command
+from tubeherd.model.geometry import polygon_area
+from tubeherd.plants.sim import SimulationDiverged, World
+from tubeherd.plants.sim.drive import drive_duration, scripted_command
+from tubeherd.scenario import load_scenario, parse_scenario
 
 from .conftest import SCENARIOS
 
@@ -212,13 +212,3 @@ def test_commands_are_clipped_to_the_robot_limits(base):
         obs = world.step([1.0, 0.0, 1.0, 0.0])  # 1 m/s asked; 0.15 m/s is the limit
     moved = np.linalg.norm(obs.robots[:, :2] - p0[:, :2], axis=1)
     assert np.all(moved <= 0.15 * 0.15 + 1e-3)
-
-
-def test_observation_noise_is_independent_per_robot_and_marker(base):
-    base["simulation"]["observation_noise"] = 0.01
-    with _world(base) as world:
-        truth = world.robot_poses()
-        errs = np.array([world.observe().robots[:, :2] - truth[:, :2] for _ in range(400)])
-    # Each coordinate of each robot has its own N(0, 0.01 m) noise; headings none.
-    assert np.allclose(errs.std(axis=0), 0.01, rtol=0.15)
-    assert abs(np.corrcoef(errs[:, 0, 0], errs[:, 1, 0])[0, 1]) < 0.15

@@ -13,16 +13,12 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import get_args
 
 from tubeherd import __version__
-from tubeherd.config import Solver
+from tubeherd.errors import InputError, ScenarioError
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "scenarios" / "demo.yaml"
-
-
-class UsageError(Exception):
-    """Bad input found after argument parsing (exit 2)."""
+#: The default mission (a scenario shipped with tubeherd).
+DEFAULT_SCENARIO = "demo"
 
 
 def _fail(msg: str) -> int:
@@ -34,7 +30,7 @@ def _fail(msg: str) -> int:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from tubeherd.config import ScenarioError, load_scenario
+    from tubeherd.scenario import load_scenario
 
     status = 0
     for path in args.files:
@@ -53,12 +49,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _load(path: str, overrides: Sequence[str] = ()):  # noqa: ANN202
-    from tubeherd.config import ScenarioError, load_scenario
+    from tubeherd.scenario import load_scenario
 
-    try:
-        return load_scenario(path, overrides)
-    except ScenarioError as e:
-        raise UsageError("\n".join(f"{e.source}: {p}" for p in e.problems)) from None
+    return load_scenario(path, overrides)
 
 
 def _out_dir(path: str | Path, flag: str = "--out") -> Path:
@@ -66,21 +59,21 @@ def _out_dir(path: str | Path, flag: str = "--out") -> Path:
     p = Path(path)
     for q in (p, *p.parents):
         if q.exists() and not q.is_dir():
-            raise UsageError(f"{flag} {path}: {q} is a file, not a folder")
+            raise InputError(f"{flag} {path}: {q} is a file, not a folder")
     return p
 
 
 def _out_path(path: str | Path, suffixes: tuple[str, ...]) -> Path:
     p = Path(path)
     if p.suffix.lower() not in suffixes:
-        raise UsageError(f"--out {path}: expected a file ending in {' or '.join(suffixes)}")
+        raise InputError(f"--out {path}: expected a file ending in {' or '.join(suffixes)}")
     _out_dir(p.parent)
     return p
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from tubeherd.plots import scene_png
-    from tubeherd.sim import World
+    from tubeherd.plants.sim import World
+    from tubeherd.viz.plots import scene_png
 
     sc = _load(args.scenario, args.set or ())
     out = _out_path(args.out, (".png",))
@@ -114,9 +107,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def _scripted_demo(args: argparse.Namespace) -> int:
     """Validate and draw a scenario, then run the world under the scripted drive."""
-    from tubeherd.plots import animate, scene_png, snapshot_figure
-    from tubeherd.sim import World
-    from tubeherd.sim.drive import drive_duration, scripted_command
+    from tubeherd.plants.sim import World
+    from tubeherd.plants.sim.drive import drive_duration, scripted_command
+    from tubeherd.viz.plots import animate, scene_png, snapshot_figure
 
     sc = _load(args.scenario, args.set or ())
     out = _out_dir(args.out)
@@ -162,8 +155,8 @@ def _run_dir(out: str | None, name: str) -> Path:
 def cmd_run(args: argparse.Namespace) -> int:
     """Run one mission in simulation: exit 0 delivered (or enveloped with --until envelop),
     1 failed."""
-    from tubeherd.report import make_figures
     from tubeherd.runner import LOG_NAME, SUMMARY_NAME, run_mission
+    from tubeherd.viz.report import make_figures
 
     overrides = list(args.set or ())
     if args.avoidance:
@@ -172,7 +165,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         overrides.append(f"controller.solver={args.solver}")
     sc = _load(args.scenario, overrides)
     out = _run_dir(args.out, sc.name)
-    until = "envelop" if args.until == "envelop" else "delivered"
+    until = None if args.until == "delivered" else args.until
     with _progress(args.quiet, sc.simulation.time_limit) as progress:
         result = run_mission(
             sc,
@@ -193,18 +186,18 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_replay(args: argparse.Namespace) -> int:
     """Make a run's figures and GIF again from its log alone."""
-    from tubeherd.report import make_figures
+    from tubeherd.viz.report import make_figures
 
     log = Path(args.log)
     if log.is_dir():
         log = log / "run.jsonl"
     if not log.is_file():
-        raise UsageError(f"{args.log}: no run log there")
+        raise InputError(f"{args.log}: no run log there")
     out = _out_dir(args.out) if args.out else log.parent
     try:
         written = make_figures(log, out)
-    except (ValueError, KeyError) as e:
-        raise UsageError(f"{log}: not a readable run log ({e})") from None
+    except (ValueError, KeyError, TypeError) as e:
+        raise InputError(f"{log}: not a readable run log ({e})") from None
     for p in written:
         print(f"wrote {p}")
     return 0
@@ -264,20 +257,17 @@ def _print_summary(s: dict) -> None:
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """Rerun the paper's experiments; write report.md and results.json."""
-    from tubeherd.config import ScenarioError, load_scenario
     from tubeherd.reproduce import jobs_for, reproduce
+    from tubeherd.scenario import load_scenario
 
     if args.runs < 1:
-        raise UsageError(f"--runs {args.runs}: must be at least 1")
+        raise InputError(f"--runs {args.runs}: must be at least 1")
     if args.jobs < 1:
-        raise UsageError(f"--jobs {args.jobs}: must be at least 1")
+        raise InputError(f"--jobs {args.jobs}: must be at least 1")
     out = _out_dir(args.out)
     jobs = jobs_for(out, args.runs)
     for job in jobs:  # every scenario is checked before anything runs or is written
-        try:
-            load_scenario(job.scenario, job.overrides)
-        except ScenarioError as e:
-            raise UsageError(str(e)) from None
+        load_scenario(job.scenario, job.overrides)
     print(f"reproduce: {len(jobs)} runs on {args.jobs} process(es) into {out}")
 
     def progress(done: int, total: int, key: str) -> None:
@@ -290,6 +280,19 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
         )
     print(f"wrote {out / 'report.md'}")
     print(f"wrote {out / 'results.json'}")
+    return 0
+
+
+def cmd_schema(args: argparse.Namespace) -> int:
+    """Print the JSON Schema of a scenario file."""
+    if args.markdown:
+        from tubeherd.scenario.docs import reference_markdown
+
+        print(reference_markdown(), end="")
+        return 0
+    from tubeherd.scenario import json_schema
+
+    print(json.dumps(json_schema(), indent=2))
     return 0
 
 
@@ -306,6 +309,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from tubeherd.avoidance import AVOIDANCE
+    from tubeherd.control.mpc.backends import BACKENDS
+
     p = argparse.ArgumentParser(
         prog="tubeherd",
         description="Two robots and a flexible tube envelop an object and drag it into a "
@@ -338,7 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_show)
 
     q = sub.add_parser("demo", help="run the default mission (what make demo runs)")
-    q.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
+    q.add_argument("--scenario", default=DEFAULT_SCENARIO)
     q.add_argument("--out", default="out/demo")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument(
@@ -353,8 +359,8 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("scenario", metavar="SCENARIO")
     q.add_argument("--out", help="output folder (default out/runs/NAME)")
     q.add_argument("--seed", type=int, default=0)
-    q.add_argument("--avoidance", choices=["maxmargin", "apf"])
-    q.add_argument("--solver", choices=list(get_args(Solver)))
+    q.add_argument("--avoidance", choices=sorted(AVOIDANCE))
+    q.add_argument("--solver", choices=sorted(BACKENDS))
     q.add_argument(
         "--until",
         choices=["envelop", "delivered"],
@@ -382,6 +388,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.set_defaults(func=cmd_reproduce)
 
+    q = sub.add_parser("schema", help="print the JSON Schema of scenario files")
+    q.add_argument(
+        "--markdown", action="store_true", help="print the scenario reference as Markdown"
+    )
+    q.set_defaults(func=cmd_schema)
+
     q = sub.add_parser("bench", help="benchmarks that print figures")
     q.add_argument("target", choices=["world", "estimation", "solver"])
     q.add_argument("--json", action="store_true", help="print one JSON object")
@@ -391,6 +403,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--closed-loop",
         action="store_true",
         help="solver: also run the paper scenarios with each solver (minutes)",
+    )
+    q.add_argument(
+        "--methods", help="solver: a comma-separated subset of the methods (default: all)"
+    )
+    q.add_argument("--problems", type=int, help="solver: replay only the first N recorded problems")
+    q.add_argument(
+        "--no-scaling", action="store_true", help="solver: skip the scaling table and the floor"
     )
     q.set_defaults(func=cmd_bench)
     return p
@@ -411,7 +430,7 @@ def _show_progress_notes() -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from tubeherd.sim import SimulationDiverged
+    from tubeherd.plants.sim import SimulationDiverged
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -419,7 +438,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         _show_progress_notes()
     try:
         return int(args.func(args))
-    except UsageError as e:
+    except ScenarioError as e:
+        for problem in e.problems:
+            print(f"tubeherd: error: {e.source}: {problem}", file=sys.stderr)
+        return 2
+    except InputError as e:
         return _fail(str(e))
     except OSError as e:  # an output path that cannot be written
         return _fail(f"{e.filename or ''}: {e.strerror or e}")

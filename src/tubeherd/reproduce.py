@@ -28,7 +28,6 @@ from typing import Any
 
 import numpy as np
 
-SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios" / "paper"
 TABLE1 = ("2x4", "1x4", "1x2")
 # A second Table I layout: the cubes centred 2 cm right of robot 1's path, so that
 # robot 1 and the right half of the tube head straight for them.
@@ -40,14 +39,21 @@ METHODS = ("maxmargin", "apf")
 SCALING_M = (3, 5, 7, 9)
 SCALING_SCENARIO = "table1_2x4"
 
+#: Every number of the paper that the report sets beside ours, in one place.
 PAPER = {
+    # Table I of Fig. 10: obstacles bypassed while enveloping, of three runs per size.
     "table1": {size: {"maxmargin": 3, "apf": 0, "runs": 3} for size in TABLE1},
+    # Table II of Fig. 10: time per solve of (7), s.
     "table2": {
         "maxmargin": {"mean_s": 1.128, "min_s": 0.511, "max_s": 1.484},
         "apf": {"mean_s": 1.143, "min_s": 0.764, "max_s": 1.672},
     },
+    # Fig. 8 g: the tube's prediction error sum_j ||q_j^p - q_j|| "mostly" within 6 cm.
     "tube_error_bound_m": 0.06,
+    # Fig. 8 h: the object's prediction error within +-3 cm.
     "object_error_bound_m": 0.03,
+    # Figs. 8 a-c and 9 a-d: seven missions, each delivered.
+    "missions_delivered": 7,
 }
 
 
@@ -58,7 +64,7 @@ class Job:
     key: str
     scenario: str
     seed: int
-    until: str
+    until: str | None
     overrides: tuple[str, ...]
     out: str
     figures: bool
@@ -66,18 +72,21 @@ class Job:
 
 def _run_job(job: Job) -> dict[str, Any]:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from tubeherd.config import load_scenario
-    from tubeherd.report import make_figures
     from tubeherd.runner import LOG_NAME, read_log, run_mission
+    from tubeherd.scenario import load_scenario
+    from tubeherd.viz.report import make_figures
 
     sc = load_scenario(job.scenario, job.overrides)
     out = Path(job.out)
     res = run_mission(sc, seed=job.seed, out_dir=out, until=job.until, scenario_path=job.scenario)
     _, steps, _ = read_log(out / LOG_NAME)
+    # Every solver call of the enveloping, accepted or not (a failed solve and its retry
+    # are two calls): Table II counts solves, not control periods.
     env_times = [
-        r["solver"]["solve_time_s"]
+        a["solve_time"]
         for r in steps
-        if r["stage"] == "envelop" and r.get("solver", {}).get("solve_time_s") is not None
+        if r["stage"] == "envelop"
+        for a in r.get("solver", {}).get("attempts", ())
     ]
     if job.figures:
         make_figures(out / LOG_NAME, out)
@@ -107,7 +116,7 @@ def jobs_for(out: Path, runs: int) -> list[Job]:
                     jobs.append(
                         Job(
                             f"{layout}/{size}/{method}/{seed}",
-                            str(SCENARIO_DIR / f"table1_{size}.yaml"),
+                            f"paper/table1_{size}",
                             seed,
                             "envelop",
                             (f"controller.avoidance={method}", *ENVELOP_LIMIT, *extra),
@@ -119,9 +128,9 @@ def jobs_for(out: Path, runs: int) -> list[Job]:
         jobs.append(
             Job(
                 f"figure/{name}",
-                str(SCENARIO_DIR / f"{name}.yaml"),
+                f"paper/{name}",
                 0,
-                "delivered",
+                None,
                 (),
                 str(out / "runs" / name),
                 figures=True,
@@ -132,7 +141,7 @@ def jobs_for(out: Path, runs: int) -> list[Job]:
             jobs.append(
                 Job(
                     f"scaling/{m}/{method}",
-                    str(SCENARIO_DIR / f"{SCALING_SCENARIO}.yaml"),
+                    f"paper/{SCALING_SCENARIO}",
                     0,
                     "envelop",
                     (f"controller.avoidance={method}", f"tube.markers={m}", *ENVELOP_LIMIT),
@@ -299,7 +308,7 @@ def render(d: dict[str, Any], out: Path) -> str:
         p = d["paper"]["table1"][size]
         lines.append(
             f"| {size} cubes | {row['maxmargin']}/{runs} | {row['apf']}/{runs} | "
-            f"{p['maxmargin']}/3 | {p['apf']}/3 |"
+            f"{p['maxmargin']}/{p['runs']} | {p['apf']}/{p['runs']} |"
         )
     lines += [
         "",
@@ -395,6 +404,9 @@ def render(d: dict[str, Any], out: Path) -> str:
     lines += [
         "## Table II: time per solve of (7)",
         "",
+        "Every solver call of the Table I runs' enveloping, converged or not (a failed "
+        "solve and its retry count twice), in seconds of wall time.",
+        "",
         "| method | mean s | min s | max s | median s | solves | paper mean s | paper min s | paper max s |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -450,26 +462,36 @@ def render(d: dict[str, Any], out: Path) -> str:
     # Paper vs tubeherd
     lines += ["## Paper vs tubeherd", "", "| quantity | paper | tubeherd |", "|---|---|---|"]
     for size in TABLE1:
+        p = d["paper"]["table1"][size]
         lines.append(
-            f"| Table I {size}, max-margin successes | 3/3 | {d['table1'][size]['maxmargin']}/{runs} |"
+            f"| Table I {size}, max-margin successes | {p['maxmargin']}/{p['runs']} | "
+            f"{d['table1'][size]['maxmargin']}/{runs} |"
         )
-        lines.append(f"| Table I {size}, APF successes | 0/3 | {d['table1'][size]['apf']}/{runs} |")
+        lines.append(
+            f"| Table I {size}, APF successes | {p['apf']}/{p['runs']} | "
+            f"{d['table1'][size]['apf']}/{runs} |"
+        )
     for m in METHODS:
         t, p = d["table2"][m], d["paper"]["table2"][m]
         lines.append(
             f"| Table II {m}: mean / min / max s per solve | {p['mean_s']} / {p['min_s']} / "
             f"{p['max_s']} | {_f(t['mean_s'], 4)} / {_f(t['min_s'], 4)} / {_f(t['max_s'], 4)} |"
         )
+    pp = d["paper"]
     lines.append(
-        f"| tube prediction error sum_j ‖q_j^p − q_j‖ | mostly within 0.06 m | "
-        f"p95 at most {_f(d['prediction']['tube_sum_m_p95_max'])} m over Fig. 8-9 |"
+        f"| tube prediction error sum_j ‖q_j^p − q_j‖ | mostly within "
+        f"{pp['tube_error_bound_m']} m | p95 at most "
+        f"{_f(d['prediction']['tube_sum_m_p95_max'])} m over Fig. 8-9 |"
     )
     lines.append(
-        f"| object prediction error | within ±0.03 m | median at most "
+        f"| object prediction error | within ±{pp['object_error_bound_m']} m | median at most "
         f"{_f(d['prediction']['object_m_p50_max'])} m over Fig. 8-9 |"
     )
     delivered = sum(r["success"] for r in d["figures"].values())
-    lines.append(f"| Fig. 8-9 missions delivered | 7/7 | {delivered}/{len(d['figures'])} |")
+    lines.append(
+        f"| Fig. 8-9 missions delivered | {pp['missions_delivered']}/{pp['missions_delivered']} "
+        f"| {delivered}/{len(d['figures'])} |"
+    )
     lines.append("")
     return "\n".join(lines)
 

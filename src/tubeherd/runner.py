@@ -1,17 +1,20 @@
-"""The closed loop of a mission: world -> observation -> supervisor and controllers ->
-command -> world, with a run log written as it goes and a summary at the end.
+"""The closed loop of a mission: plant -> perception -> observation -> the supervisor
+and the stage controllers -> command -> plant, with a run log written as it goes and a
+summary at the end.
 
-Stages (the supervisor): ``envelop`` -> ``transport`` -> ``delivered``. Enveloping
-ends when ||p_v - p_t|| and theta fall within their thresholds; the mission is
-delivered when p_t lies inside the receptacle (the paper's criterion); if the
-object escapes the tube's loop during transport the supervisor goes back to
-enveloping; past the time limit the run is a ``timeout``; a contact of the tube or
-a robot with an obstacle or a wall (from the world's ground truth, which only the
-runner reads) ends it as a ``collision``.
+The supervisor walks a stage table (by default enveloping, then transport): a stage
+runs until its controller says it is ``done`` (the mission is then at the next stage,
+or complete after the last), and may send the mission back to an earlier stage
+(``regress``: the object escaped the tube's loop during transport). Past the time
+limit the run is a ``timeout``; a contact of the tube or a robot with an obstacle or a
+wall ends it as a ``collision``. Contacts and clearances come from the plant's ground
+truth, which only the runner reads; a plant without one (hardware) runs without that
+tally, and the summary says so.
 
-The run log is JSON Lines: a ``header`` record, one ``step`` record per control
-period, flushed as it goes (a killed run leaves a readable log), and an ``end``
-record. Figures are made from the log alone (:mod:`tubeherd.report`).
+The run log is JSON Lines: a ``header`` record, one ``step`` record per control period
+(flushed as it goes: a killed run leaves a readable log) and an ``end`` record. The last
+step of a run, whatever ended it, is recorded. Figures are made from the log alone
+(:mod:`tubeherd.viz.report`).
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
@@ -27,20 +30,40 @@ from typing import Any, TextIO
 import numpy as np
 
 from tubeherd import __version__
-from tubeherd.config import Scenario
-from tubeherd.control.controllers import (
-    EnvelopingController,
-    SolverStats,
-    TransportController,
-    object_circle,
-    object_in_loop,
+from tubeherd.control.mpc.controller import SolverStats, object_circle
+from tubeherd.control.stages import default_stages
+from tubeherd.core import (
+    Command,
+    GroundTruth,
+    IdealPerception,
+    Observation,
+    Perception,
+    Plant,
+    Stage,
+    StageController,
 )
-from tubeherd.sim import GroundTruth, SimulationDiverged, World
-from tubeherd.types import Observation
+from tubeherd.plants import make_plant
+from tubeherd.plants.sim import SimulationDiverged
+from tubeherd.scenario.schema import Scenario
+
+__all__ = [
+    "DONE",
+    "LOG_NAME",
+    "SUMMARY_NAME",
+    "MissionResult",
+    "RunLog",
+    "Supervisor",
+    "Transition",
+    "read_log",
+    "run_mission",
+]
 
 LOG_NAME = "run.jsonl"
 SUMMARY_NAME = "summary.json"
-STAGES = ("envelop", "transport", "delivered")
+#: The supervisor's stage once the last stage of the table is done.
+DONE = "done"
+#: Contacts that end a run as a collision.
+COLLISIONS = ("tube_obstacle", "robot_obstacle", "tube_wall", "robot_wall")
 
 
 @dataclass
@@ -53,48 +76,50 @@ class Transition:
 
 @dataclass
 class Supervisor:
-    """The stage machine of a mission (pure: observations in, stage out)."""
+    """The stage machine of a mission: walks a stage table (pure: observations in, the
+    stage out; the tests of completion and regression are the controllers')."""
 
-    until: str = "delivered"  # "envelop" stops after the enveloping
-    whole_object: bool = False  # delivered only when every outline point is inside
-    stage: str = "envelop"
+    stages: Sequence[str] = (Stage.ENVELOP, Stage.TRANSPORT)
+    stage: str = ""
     transitions: list[Transition] = field(default_factory=list)
-    escape_patience: int = 3
-    _outside: int = 0
 
-    def update(self, obs: Observation, enveloped: bool) -> str:
-        """Advance the stage from the observation; ``enveloped`` is the enveloping
-        controller's completion test."""
-        p_t, r_t = object_circle(obs)
-        if self.stage == "envelop" and enveloped:
-            target = "done" if self.until == "envelop" else "transport"
-            self._go(obs.t, target, "||p_v - p_t|| and theta within their thresholds")
-        elif self.stage == "transport":
-            if self.whole_object and obs.receptacle.contains(obs.object_outline).all():
-                self._go(obs.t, "delivered", "the whole object inside the receptacle")
-            elif not self.whole_object and obs.receptacle.contains(p_t):
-                self._go(obs.t, "delivered", "p_t inside the receptacle")
-            elif not object_in_loop(obs, p_t, r_t):
-                self._outside += 1
-                if self._outside >= self.escape_patience:
-                    self._go(obs.t, "envelop", "the object left the tube's loop")
-            else:
-                self._outside = 0
+    def __post_init__(self) -> None:
+        self.stages = [str(s) for s in self.stages]
+        if not self.stages or len(set(self.stages)) != len(self.stages):
+            raise ValueError(f"the stage table needs distinct stage names, got {self.stages}")
+        if not self.stage:
+            self.stage = self.stages[0]
+
+    def update(self, obs: Observation, controllers: Mapping[str, StageController]) -> str:
+        """Advance the stage from the observation; returns the stage now (or DONE)."""
+        if self.stage == DONE:
+            return DONE
+        ctrl = controllers[self.stage]
+        reason = ctrl.done(obs)
+        if reason is not None:
+            i = self.stages.index(self.stage)
+            self._go(obs.t, self.stages[i + 1] if i + 1 < len(self.stages) else DONE, reason)
+        else:
+            back = ctrl.regress(obs)
+            if back is not None:
+                target, why = back
+                if target not in self.stages[: self.stages.index(self.stage)]:
+                    raise ValueError(
+                        f"stage {self.stage} went back to {target}, not an earlier stage"
+                    )
+                self._go(obs.t, str(target), why)
         return self.stage
 
     def _go(self, t: float, target: str, reason: str) -> None:
         self.transitions.append(Transition(t, self.stage, target, reason))
         self.stage = target
-        self._outside = 0
 
 
 @dataclass
 class Tally:
     """What a run accumulates from the ground truth and the predictions for its summary."""
 
-    stage_time: dict[str, float] = field(
-        default_factory=lambda: dict.fromkeys(("envelop", "transport"), 0.0)
-    )
+    stage_time: dict[str, float] = field(default_factory=dict)
     min_clear: dict[str, float] = field(
         default_factory=lambda: dict.fromkeys(("object_envelop", "obstacle", "wall"), math.inf)
     )
@@ -102,21 +127,24 @@ class Tally:
     d_range: list[float] = field(default_factory=lambda: [math.inf, -math.inf])
     tube_err: list[float] = field(default_factory=list)
     obj_err: list[float] = field(default_factory=list)
-    env_errors: tuple[float, float] | None = None  # (||p_v - p_t||, theta), last enveloping
 
-    def record(self, stage: str, obs: Observation, truth: GroundTruth, period: float) -> None:
-        """One control period in ``stage``: clearances, contacts, robot distance, time."""
+    def record(self, stage: str, obs: Observation, truth: GroundTruth | None) -> None:
+        """The clearances, contacts and robot distance of one observed state in ``stage``."""
+        d = float(np.linalg.norm(obs.chi[0] - obs.chi[1]))
+        self.d_range = [min(self.d_range[0], d), max(self.d_range[1], d)]
+        if truth is None:
+            return
         c, mc = truth.clearance, self.min_clear
-        if stage == "envelop":
+        if stage == Stage.ENVELOP:
             mc["object_envelop"] = min(mc["object_envelop"], c["tube_object"], c["robot_object"])
             self.object_contact_envelop |= (
                 truth.contacts["tube_object"] or truth.contacts["robot_object"]
             )
         mc["obstacle"] = min(mc["obstacle"], c["tube_obstacle"], c["robot_obstacle"])
         mc["wall"] = min(mc["wall"], c["tube_wall"], c["robot_wall"])
-        d = float(np.linalg.norm(obs.chi[0] - obs.chi[1]))
-        self.d_range = [min(self.d_range[0], d), max(self.d_range[1], d)]
-        self.stage_time[stage] += period
+
+    def elapse(self, stage: str, period: float) -> None:
+        self.stage_time[stage] = self.stage_time.get(stage, 0.0) + period
 
 
 def _jsonable(x: Any) -> Any:
@@ -124,11 +152,13 @@ def _jsonable(x: Any) -> Any:
         return _jsonable(x.tolist())
     if isinstance(x, float):
         return x if math.isfinite(x) else None
-    if isinstance(x, (np.floating, np.integer)):
+    if isinstance(x, np.floating | np.integer | np.bool_):
         return _jsonable(x.item())
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
+    if isinstance(x, Command):
+        return _jsonable(x.u)
+    if isinstance(x, dict | Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
         return [_jsonable(v) for v in x]
     return x
 
@@ -139,6 +169,7 @@ def observation_record(obs: Observation) -> dict[str, Any]:
         "robots": obs.robots,
         "markers": obs.markers,
         "objects": list(obs.objects),
+        **({"age": dict(obs.age)} if obs.age else {}),
     }
 
 
@@ -157,36 +188,96 @@ class RunLog:
         self._f.close()
 
 
+def _points(x: Any, rows: int | None = None, cols: int = 2) -> bool:
+    """Whether ``x`` is a list of ``rows`` lists of ``cols`` numbers (None allowed: NaN)."""
+    return (
+        isinstance(x, list)
+        and (rows is None or len(x) == rows)
+        and all(
+            isinstance(r, list)
+            and len(r) == cols
+            and all(
+                v is None or (isinstance(v, int | float) and not isinstance(v, bool)) for v in r
+            )
+            for r in x
+        )
+    )
+
+
+def _check_step(rec: dict[str, Any], line: int) -> None:
+    """A step record's fields that the figures read, or ValueError naming the first bad one."""
+    problems = []
+    if not isinstance(rec.get("t"), int | float) or isinstance(rec.get("t"), bool):
+        problems.append("t must be a number")
+    if not isinstance(rec.get("stage"), str):
+        problems.append("stage must be a string")
+    if not _points(rec.get("robots"), 2, 3):
+        problems.append("robots must be 2 rows of [x, y, theta]")
+    if not _points(rec.get("markers")):
+        problems.append("markers must be rows of [x, y]")
+    objects = rec.get("objects")
+    if not (isinstance(objects, list) and objects and all(_points(o) and o for o in objects)):
+        problems.append("objects must be one or more lists of [x, y]")
+    if problems:
+        raise ValueError(f"line {line}: {problems[0]}")
+
+
 def read_log(
     path: str | Path,
 ) -> tuple[dict[str, Any], list[dict[str, Any]], dict[str, Any] | None]:
-    """Header, step records and end record (None for a run that was killed)."""
+    """Header, step records and end record (None for a run that was killed).
+
+    A torn last line (a killed run) ends the log; a record that is not what the run
+    writes raises ValueError naming its line and field."""
     header, steps, end = None, [], None
-    with Path(path).open() as f:
-        for line in f:
-            line = line.strip()
-            if not line:
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                break  # a torn last line of a killed run
-            if not isinstance(rec, dict):
-                break  # not a record of ours
-            kind = rec.get("type")
-            if kind == "header":
-                header = rec
-            elif kind == "step":
-                steps.append(rec)
-            elif kind == "end":
-                end = rec
+    try:
+        with Path(path).open(encoding="utf-8") as f:
+            for n, line in enumerate(f, start=1):
+                line = line.strip()
+                if not line:
+                    continue
+                try:
+                    rec = json.loads(line)
+                except (json.JSONDecodeError, RecursionError):
+                    break  # a torn last line of a killed run
+                if not isinstance(rec, dict):
+                    break  # not a record of ours
+                kind = rec.get("type")
+                if kind == "header":
+                    header = rec
+                elif kind == "step":
+                    _check_step(rec, n)
+                    steps.append(rec)
+                elif kind == "end":
+                    end = rec
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text (offset {e.start})") from None
     if header is None:
         raise ValueError(f"{path}: not a tubeherd run log (no header record)")
+    _check_header(header)
     return header, steps, end
 
 
-def _percentile(x: list[float], q: float) -> float | None:
-    return float(np.percentile(x, q)) if x else None
+def _check_header(h: dict[str, Any]) -> None:
+    rect = ("xmin", "ymin", "xmax", "ymax")
+    ok = (
+        isinstance(h.get("scenario"), dict)
+        and isinstance(h["scenario"].get("name"), str)
+        and isinstance(h.get("robot_radius"), int | float)
+        and all(
+            isinstance(h.get(k), dict) and set(h[k]) == set(rect) for k in ("receptacle", "arena")
+        )
+        and isinstance(h.get("obstacles"), list)
+        and all(_points(o) for o in h["obstacles"])
+    )
+    if not ok:
+        raise ValueError(
+            "the header record lacks the scene (scenario, arena, receptacle, obstacles)"
+        )
+
+
+def _percentile(x: Sequence[float], q: float) -> float | None:
+    return float(np.percentile(x, q)) if len(x) else None
 
 
 @dataclass
@@ -198,25 +289,60 @@ class MissionResult:
 def run_mission(
     scenario: Scenario,
     *,
+    plant: Plant[Any] | None = None,
+    perception: Perception[Any] | None = None,
+    stages: Sequence[StageController] | None = None,
     seed: int = 0,
     out_dir: Path | None = None,
-    until: str = "delivered",
+    until: str | None = None,
     progress: Callable[[str, float], None] | None = None,
     scenario_path: str = "",
 ) -> MissionResult:
-    """Run one mission in simulation; return its summary (see ``shared/DESIGN.md``)."""
+    """Run one mission in closed loop; return its summary (see the README).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    plant : Plant, optional
+        Default: the scenario's MuJoCo world with the fault wrappers its ``simulation``
+        section asks for (:func:`tubeherd.plants.make_plant`), closed at the end; a
+        plant passed in is left open.
+    perception : Perception, optional
+        Turns the plant's readings into observations (default: they are observations).
+    stages : sequence of StageController, optional
+        The stage table (default: enveloping then transport, :func:`default_stages`).
+    seed : int
+        Seed of the plant's reset.
+    out_dir : Path, optional
+        Where ``run.jsonl`` and ``summary.json`` go (nothing is written without it).
+    until : str, optional
+        With the default table, the last stage to run (``"envelop"``).
+    progress : callable, optional
+        ``progress(stage, t)`` after every control period.
+    scenario_path : str
+        The scenario's file, for the log and the summary.
+    """
     wall0 = time.perf_counter()
     sim = scenario.simulation
-    world = World(scenario)
-    obs = world.reset(seed)  # may raise SimulationDiverged before anything is written
-    envelop = EnvelopingController(scenario)
-    transport = TransportController(scenario)
-    sup = Supervisor(until=until, whole_object=sim.delivered_when == "object_inside")
+    own_plant = plant is None
+    if plant is None:
+        plant = make_plant(scenario)
+    perception = perception or IdealPerception()
+    controllers = list(stages) if stages is not None else default_stages(scenario, until)
+    sup = Supervisor([c.name for c in controllers])
+    by_name = {str(c.name): c for c in controllers}
+    period = float(getattr(plant, "control_period", sim.control_period))
+    try:
+        perception.reset()
+        obs = perception.perceive(plant.reset(seed))  # may raise before anything is written
+    except BaseException:
+        if own_plant:
+            plant.close()
+        raise
     log = None
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         log = RunLog(out_dir / LOG_NAME)
-    if log:
         log.write(
             {
                 "type": "header",
@@ -224,6 +350,7 @@ def run_mission(
                 "scenario": scenario.model_dump(mode="json"),
                 "scenario_path": scenario_path,
                 "seed": seed,
+                "stages": sup.stages,
                 "until": until,
                 "obstacles": list(obs.obstacles),
                 "receptacle": obs.receptacle.__dict__,
@@ -233,72 +360,61 @@ def run_mission(
         )
     outcome, reason = "timeout", f"time limit {sim.time_limit} s reached"
     tally = Tally()
-    prev_pred: tuple[str, np.ndarray] | None = None
+    has_truth = True
+    prev_pred: np.ndarray | None = None
     try:
         while True:
-            truth = world.truth()
-            enveloped = False
-            if sup.stage == "envelop":
-                tally.env_errors = envelop.errors(obs)
-                enveloped = envelop.done(*tally.env_errors)
+            truth = plant.truth()
+            has_truth &= truth is not None
             stage_before = sup.stage
-            stage = sup.update(obs, enveloped)
-            if stage != stage_before and stage == "transport":
-                transport.reset()
-            if stage == "envelop" and stage_before == "transport":
-                envelop.reset()
-            # Prediction errors of the previous step's prediction.
-            pe_tube = pe_obj = None
-            if prev_pred is not None:
-                kind, pred = prev_pred
-                if kind == "envelop" and np.all(np.isfinite(obs.markers)):
-                    pe_tube = float(np.linalg.norm(pred - obs.markers, axis=1).sum())
-                    tally.tube_err.append(pe_tube)
-                elif kind == "transport":
-                    pe_obj = pred - object_circle(obs)[0]
-                    tally.obj_err.append(float(np.linalg.norm(pe_obj)))
-            if stage in ("done", "delivered"):
-                outcome = "delivered" if stage == "delivered" else "enveloped"
+            stage = sup.update(obs, by_name)
+            if stage != stage_before and stage in by_name:
+                by_name[stage].reset()
+            pe_tube, pe_obj = _prediction_errors(prev_pred, obs, tally)
+            tally.record(stage_before if stage == DONE else stage, obs, truth)
+            if stage == DONE:
+                outcome = controllers[-1].outcome
                 reason = sup.transitions[-1].reason
                 _log_step(log, obs, stage, None, None, truth, pe_tube, pe_obj)
                 break
             if obs.t >= sim.time_limit:
                 _log_step(log, obs, stage, None, None, truth, pe_tube, pe_obj)
                 break
-            hit = [
-                k
-                for k in ("tube_obstacle", "robot_obstacle", "tube_wall", "robot_wall")
-                if truth.contacts[k]
-            ]
+            hit = [k for k in COLLISIONS if truth is not None and truth.contacts[k]]
             if hit:
                 outcome, reason = "collision", f"contact {', '.join(hit)} at t = {obs.t:.2f} s"
                 _log_step(log, obs, stage, None, None, truth, pe_tube, pe_obj)
                 break
-            ctrl = envelop if stage == "envelop" else transport
+            ctrl = by_name[stage]
             u = ctrl.step(obs)
             rec = ctrl.last
-            tally.record(stage, obs, truth, sim.control_period)
+            tally.elapse(stage, period)
             _log_step(log, obs, stage, u, rec, truth, pe_tube, pe_obj)
-            prev_pred = (stage, rec.predicted) if rec.predicted is not None else None
+            prev_pred = getattr(rec, "predicted", None)
             if progress:
                 progress(stage, obs.t)
-            obs = world.step(u)
+            obs = perception.perceive(plant.step(u))
     except SimulationDiverged as e:
         outcome, reason = "simulation_diverged", str(e)
     finally:
-        world.close()
-    stats = envelop.stats.merge(transport.stats)
+        if own_plant:
+            plant.close()
+    stats = SolverStats()
+    for c in controllers:
+        if isinstance(getattr(c, "stats", None), SolverStats):
+            stats = stats.merge(c.stats)
     summary = _summary(
         scenario,
         scenario_path,
         seed,
-        until,
+        controllers,
         outcome,
         reason,
         sup,
         obs,
         tally,
         stats,
+        has_truth,
         time.perf_counter() - wall0,
     )
     if log:
@@ -308,49 +424,77 @@ def run_mission(
     return MissionResult(summary=summary, log_path=log.path if log else None)
 
 
+def _prediction_errors(
+    pred: np.ndarray | None, obs: Observation, tally: Tally
+) -> tuple[float | None, np.ndarray | None]:
+    """The previous period's prediction against this observation: the tube's summed
+    marker error (a prediction of the markers) or the object's (a prediction of p_t)."""
+    if pred is None:
+        return None, None
+    pred = np.asarray(pred)
+    if pred.ndim == 2:
+        if pred.shape == obs.markers.shape and np.all(np.isfinite(obs.markers)):
+            e = float(np.linalg.norm(pred - obs.markers, axis=1).sum())
+            tally.tube_err.append(e)
+            return e, None
+        return None, None
+    e_obj = pred - object_circle(obs)[0]
+    tally.obj_err.append(float(np.linalg.norm(e_obj)))
+    return None, e_obj
+
+
 def _log_step(log: RunLog | None, obs, stage, u, rec, truth, pe_tube, pe_obj) -> None:  # noqa: ANN001
     if log is None:
         return
     r: dict[str, Any] = {"type": "step", "stage": stage, **observation_record(obs)}
-    r["command"] = u
+    r["command"] = None if u is None else np.asarray(u)
     if rec is not None:
-        res = rec.result
+        res = getattr(rec, "result", None)
         r.update(
-            p_t=rec.p_t,
-            r_t=rec.r_t,
-            distance=rec.distance,
-            theta=rec.theta,
-            alpha_theta=rec.alpha_theta,
-            steer_active=rec.steer_active,
-            n_obstacles=rec.n_obstacles,
-            predicted=rec.predicted,
-            excitation=rec.excitation,
-            solver={
-                "solved": rec.solved,
-                "fallback": rec.fallback,
-                **(
-                    {
-                        "success": res.success,
-                        "status": res.status,
-                        "iterations": res.iterations,
-                        "solve_time_s": res.solve_time,
-                        "objective": res.objective,
-                        "costs": res.costs,
-                        "plan_robots": res.robots[:, :, :2],
-                    }
-                    if res is not None
-                    else {}
-                ),
-            },
+            {
+                k: getattr(rec, k)
+                for k in (
+                    "p_t",
+                    "r_t",
+                    "distance",
+                    "theta",
+                    "alpha_theta",
+                    "steer_active",
+                    "n_obstacles",
+                    "predicted",
+                    "excitation",
+                )
+                if hasattr(rec, k)
+            }
         )
+        attempts = getattr(rec, "attempts", ())
+        r["solver"] = {
+            "solved": getattr(rec, "solved", False),
+            "fallback": getattr(rec, "fallback", ""),
+            "attempts": [a.__dict__ for a in attempts],
+            **(
+                {
+                    "success": res.success,
+                    "status": res.status,
+                    "iterations": res.iterations,
+                    "solve_time_s": res.solve_time,
+                    "objective": res.objective,
+                    "costs": res.costs,
+                    "plan_robots": res.robots[:, :, :2],
+                }
+                if res is not None
+                else {}
+            ),
+        }
     r["prediction_error"] = {"tube_sum_m": pe_tube, "object_xy_m": pe_obj}
-    r["truth"] = {
-        "object_poses": truth.object_poses,
-        "tube_length": truth.tube_length,
-        "clearance": truth.clearance,
-        "contacts": truth.contacts,
-        "penetration": truth.penetration,
-    }
+    if truth is not None:
+        r["truth"] = {
+            "object_poses": truth.object_poses,
+            "tube_length": truth.tube_length,
+            "clearance": truth.clearance,
+            "contacts": truth.contacts,
+            "penetration": truth.penetration,
+        }
     log.write(r)
 
 
@@ -358,53 +502,73 @@ def _summary(
     sc: Scenario,
     path: str,
     seed: int,
-    until: str,
+    controllers: Sequence[StageController],
     outcome: str,
     reason: str,
     sup: Supervisor,
     obs: Observation,
     tally: Tally,
     stats: SolverStats,
+    has_truth: bool,
     wall: float,
 ) -> dict[str, Any]:
     """summary.json: the design note's keys and more (see the README)."""
     p_t, _ = object_circle(obs)
-    stage_time, min_clear, env_errors = tally.stage_time, tally.min_clear, tally.env_errors
+    min_clear = tally.min_clear
     ms = [1e3 * t for t in stats.solve_times]
     rz = obs.receptacle
     whole_inside = bool(all(rz.contains(o).all() for o in obs.objects))
-    success = outcome == ("delivered" if until == "delivered" else "enveloped")
-    env_done = [tr.t for tr in sup.transitions if tr.source == "envelop"]
+    success = outcome == controllers[-1].outcome
+    first = str(controllers[0].name)
+    first_done = [tr.t for tr in sup.transitions if tr.source == first]
+    truth = (lambda v: v) if has_truth else (lambda v: None)  # noqa: E731
+    stage_summaries = {str(c.name): dict(c.summary() or {}) for c in controllers}
+    envelop = stage_summaries.get(Stage.ENVELOP, {})
+    envelop.setdefault("final_distance_m", None)
+    envelop.setdefault("final_theta_rad", None)
+    stage_summaries[Stage.ENVELOP] = {
+        **envelop,
+        "min_object_clearance_m": truth(min_clear["object_envelop"]),
+        "object_contact": truth(tally.object_contact_envelop),
+    }
+    stage_summaries[Stage.TRANSPORT] = {
+        **stage_summaries.get(Stage.TRANSPORT, {}),
+        "object_final_xy": p_t,
+        "in_receptacle": bool(rz.contains(p_t)),
+        "whole_object_in_receptacle": whole_inside,
+    }
+    times = {f"{name}_s": tally.stage_time.get(name, 0.0) for name in sup.stages}
+    times.setdefault("envelop_s", 0.0)
+    times.setdefault("transport_s", 0.0)
     return {
         "scenario": sc.name,
         "scenario_path": path,
         "avoidance": sc.controller.avoidance,
         "solver_name": sc.controller.solver,
         "seed": seed,
-        "until": until,
+        "stages": list(sup.stages),
+        "until": sup.stages[-1],
         "success": success,
         "outcome": outcome,
         "reason": reason,
         "times": {
-            "envelop_s": stage_time["envelop"],
-            "transport_s": stage_time["transport"],
+            **times,
             "total_s": obs.t,
             "wall_s": wall,
-            "envelop_done_s": env_done[0] if env_done else None,
+            "envelop_done_s": first_done[0] if first_done else None,
         },
         "transitions": [tr.__dict__ for tr in sup.transitions],
-        "envelop": {
-            "final_distance_m": env_errors[0] if env_errors else None,
-            "final_theta_rad": env_errors[1] if env_errors else None,
-            "min_object_clearance_m": min_clear["object_envelop"],
-            "object_contact": tally.object_contact_envelop,
+        **stage_summaries,
+        "ground_truth": has_truth,
+        **(
+            {}
+            if has_truth
+            else {"note": "the plant has no ground truth: contacts and clearances not tallied"}
+        ),
+        "clearance": {
+            "min_obstacle_m": truth(min_clear["obstacle"]),
+            "min_wall_m": truth(min_clear["wall"]),
         },
-        "transport": {
-            "object_final_xy": p_t,
-            "in_receptacle": bool(rz.contains(p_t)),
-            "whole_object_in_receptacle": whole_inside,
-        },
-        "clearance": {"min_obstacle_m": min_clear["obstacle"], "min_wall_m": min_clear["wall"]},
         "robot_distance_m": {"min": tally.d_range[0], "max": tally.d_range[1]},
         "solver": {
             "n_solves": stats.n_solves,
@@ -419,6 +583,7 @@ def _summary(
             "retries_ok": stats.retries_ok,
             "plan_fallbacks": stats.plan_fallbacks,
             "safe_stops": stats.safe_stops,
+            "iteration_limit": sum("iter" in s.lower() for s in stats.statuses),
         },
         "prediction_error": {
             "tube_sum_m_p50": _percentile(tally.tube_err, 50),

@@ -1,8 +1,7 @@
 """Benchmarks (``tubeherd bench TARGET``): they print figures; tests never time anything.
 
-Each target is a module of this package with ``run(args) -> dict``; every
-benchmark measures its baseline in the same run, because the machine is shared
-and noisy.
+Each target is a module of this package with ``run(args) -> dict``; every benchmark
+measures its baseline in the same run, because the machine is shared and noisy.
 """
 
 from __future__ import annotations
@@ -11,20 +10,18 @@ import argparse
 import importlib
 from typing import Any
 
+from tubeherd.errors import InputError
+
+#: The benchmark targets, each a module of this package.
 TARGETS = ("world", "estimation", "solver")
 
 
 def run(target: str, args: argparse.Namespace) -> dict[str, Any]:
-    from tubeherd.cli import UsageError
-
     if target not in TARGETS:
-        raise UsageError(f"unknown benchmark {target!r} (choose from {', '.join(TARGETS)})")
+        raise InputError(f"unknown benchmark {target!r} (choose from {', '.join(TARGETS)})")
     if getattr(args, "runs", 1) < 1:
-        raise UsageError(f"--runs {args.runs}: must be at least 1")
+        raise InputError(f"--runs {args.runs}: must be at least 1")
     if not getattr(args, "seconds", 1.0) > 0:
-        raise UsageError(f"--seconds {args.seconds}: must be positive")
-    try:
-        module = importlib.import_module(f"tubeherd.bench.{target}")
-    except ModuleNotFoundError as e:
-        raise UsageError(f"the {target} benchmark is not built yet ({e.name})") from None
+        raise InputError(f"--seconds {args.seconds}: must be positive")
+    module = importlib.import_module(f"tubeherd.bench.{target}")
     return module.run(args)

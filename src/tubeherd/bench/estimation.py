@@ -15,7 +15,7 @@ predict k -> k+1), and scored on
   the object is being dragged (the paper's Fig. 8h, "within +-3 cm").
 
 The baseline, measured in the same run on the same recordings, is the prior alone
-(:func:`~tubeherd.estimation.marker_prior`, :func:`~tubeherd.estimation.object_prior`,
+(:func:`~tubeherd.model.estimation.marker_prior`, :func:`~tubeherd.model.estimation.object_prior`,
 no learning). ``--seconds`` does not apply: the drives fix their durations.
 """
 
@@ -28,11 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from tubeherd.cli import DEFAULT_SCENARIO, UsageError
-from tubeherd.config import Scenario, ScenarioError, load_scenario
-from tubeherd.estimation import make_estimator, marker_prior, object_prior
-from tubeherd.geometry import minimum_enclosing_circle
-from tubeherd.sim.drive import DEMO_DRIVE, drive_duration, scripted_command
+from tubeherd.model.estimation import make_estimator, marker_prior, object_prior
+from tubeherd.model.geometry import minimum_enclosing_circle
+from tubeherd.plants.sim.drive import DEMO_DRIVE, drive_duration, scripted_command
+from tubeherd.scenario import Scenario, load_scenario
 
 Legs = Sequence[tuple[float, Sequence[float]]]
 
@@ -96,7 +95,7 @@ class Recording:
 
 def record(scenario: Scenario, legs: Legs, seed: int = 0, schedule: str = "") -> Recording:
     """Run ``legs`` open loop in the scenario's world and record every control period."""
-    from tubeherd.sim import World
+    from tubeherd.plants.sim import World
 
     steps = round(drive_duration(legs) / scenario.simulation.control_period)
     with World(scenario) as world:
@@ -140,7 +139,7 @@ class PriorOnly:
 
 @dataclass(frozen=True)
 class EstimatorSpec:
-    """An estimator to evaluate: ``kind`` of :func:`~tubeherd.estimation.make_estimator`
+    """An estimator to evaluate: ``kind`` of :func:`~tubeherd.model.estimation.make_estimator`
     with keyword arguments ``kw``, or ``"prior"`` for :class:`PriorOnly`."""
 
     kind: str
@@ -327,10 +326,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 def bench_estimation(runs: int = 5, quiet: bool = False) -> dict[str, Any]:
     """Prediction errors of the scenario's estimator, its variants and the prior-only
     baseline on ``runs`` seeds of every drive in :data:`SCHEDULES`."""
-    try:
-        sc = load_scenario(DEFAULT_SCENARIO)
-    except ScenarioError as e:
-        raise UsageError(str(e)) from None
+    sc = load_scenario("demo")
     N_s = sc.controller.control_steps
     recordings = [
         record(sc, legs, seed, name) for name, legs in SCHEDULES.items() for seed in range(runs)

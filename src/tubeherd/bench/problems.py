@@ -13,9 +13,9 @@ A problem is rebuilt from the settings stored with it (the ``Controller``,
 was recorded), so a later change of the scenario defaults does not change what
 a stored problem means.
 
-Regenerate the fixture of the tests and of ``tubeherd bench solver`` with::
+Regenerate the shipped fixture of the tests and of ``tubeherd bench solver`` with::
 
-    python -m tubeherd.bench.problems tests/data/mpc_problems.npz
+    python -m tubeherd.bench.problems src/tubeherd/data/mpc_problems.npz
 """
 
 from __future__ import annotations
@@ -29,14 +29,30 @@ from typing import Any
 
 import numpy as np
 
-from tubeherd.config import Controller, Robots
-from tubeherd.control.ocp import EnvelopingProblem, MPCResult, TransportProblem
-from tubeherd.types import Rect
+from tubeherd.control.mpc.transcription import MPCResult
+from tubeherd.control.stages import EnvelopingProblem, TransportProblem
+from tubeherd.core import Rect
+from tubeherd.scenario import ControllerSettings, Robots, load_scenario
 
 __all__ = ["RecordedProblem", "record", "select", "save", "load", "build_problem", "replay"]
 
-#: The fixture that the tests and the solver benchmark replay.
-DEFAULT_FIXTURE = Path(__file__).resolve().parents[3] / "tests" / "data" / "mpc_problems.npz"
+#: The recorded problems shipped with tubeherd (package data), which the tests and the
+#: solver benchmark replay.
+DEFAULT_FIXTURE = "mpc_problems.npz"
+
+
+def fixture_path(path: str | Path = DEFAULT_FIXTURE) -> Path:
+    """A problems file: the path if it exists, else the one shipped as package data."""
+    p = Path(path)
+    if p.exists():
+        return p
+    from importlib import resources
+
+    shipped = resources.files("tubeherd") / "data" / str(path)
+    if not shipped.is_file():
+        raise FileNotFoundError(f"{path}: no such problems file")
+    with resources.as_file(shipped) as f:
+        return Path(f)
 
 
 @dataclass
@@ -156,7 +172,6 @@ def record(scenarios: Sequence[str | Path], seed: int = 0) -> list[RecordedProbl
 
     Only the max-margin avoidance is recorded (the obstacles are ``(w, b)`` pairs).
     """
-    from tubeherd.config import load_scenario
     from tubeherd.runner import run_mission
 
     out: list[RecordedProblem] = []
@@ -273,7 +288,7 @@ def save(problems: Sequence[RecordedProblem], path: str | Path) -> None:
 
 def load(path: str | Path = DEFAULT_FIXTURE) -> list[RecordedProblem]:
     """Read problems written by :func:`save`."""
-    with np.load(path, allow_pickle=False) as z:
+    with np.load(fixture_path(path), allow_pickle=False) as z:
         index = json.loads(str(z["__index__"]))
         out = []
         for i, meta in enumerate(index["problems"]):
@@ -296,9 +311,9 @@ def load(path: str | Path = DEFAULT_FIXTURE) -> list[RecordedProblem]:
 
 def build_problem(p: RecordedProblem, **kwargs: Any) -> EnvelopingProblem | TransportProblem:
     """The problem object a recorded call was made on (``kwargs`` go to its constructor:
-    ``solver``, ``jit``, ``tol``, ...)."""
+    ``solver``, ``jit``, ...)."""
     s = p.setup
-    ctrl = Controller.model_validate(s["controller"])
+    ctrl = ControllerSettings.model_validate(s["controller"])
     robots = Robots.model_validate(s["robots"])
     arena = Rect(*s["arena"])
     if p.kind == "envelop":
@@ -316,11 +331,10 @@ def replay(problem: EnvelopingProblem | TransportProblem, p: RecordedProblem) ->
 def main(argv: Sequence[str] | None = None) -> int:
     """Record from the paper scenarios and write the fixture: ``[OUT] [PER_KIND]``."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    out = Path(argv[0]) if argv else DEFAULT_FIXTURE
+    out = Path(argv[0]) if argv else Path("mpc_problems.npz")
     per_kind = int(argv[1]) if len(argv) > 1 else 40
-    root = Path(__file__).resolve().parents[3] / "scenarios" / "paper"
     names = argv[2:] or ["fig8a", "fig9a", "fig9d", "table1_1x2"]
-    rec = record([root / f"{n}.yaml" for n in names])
+    rec = record([f"paper/{n}" for n in names])
     chosen = select(rec, per_kind)
     save(chosen, out)
     kinds = {k: sum(p.kind == k for p in chosen) for k in ("envelop", "transport")}

@@ -5,7 +5,7 @@ Replays the problems of ``tests/data/mpc_problems.npz`` (see
 and near steady state) on one core and compares, in the same run:
 
 - ``opti-ipopt``: the baseline most users would write, CasADi ``Opti`` (MX) with
-  IPOPT, the same costs (:mod:`tubeherd.control.costs`) and constraints;
+  IPOPT, the same costs (:mod:`tubeherd.control.mpc.terms`) and constraints;
 - ``tubeherd-ipopt``: tubeherd's SX multiple-shooting form with IPOPT;
 - ``tubeherd-fatrop``: the same with fatrop (the controllers' default);
 - ``tubeherd-fatrop-jit``: the same with compiled functions (cached, see
@@ -33,21 +33,41 @@ import os
 import statistics
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from tubeherd.bench.problems import RecordedProblem, build_problem, load
-from tubeherd.control import costs
-from tubeherd.control.ocp import EnvelopingProblem
+from tubeherd.control.mpc import terms
+from tubeherd.control.stages import EnvelopingProblem
 
 BASELINE = "opti-ipopt"
 DEFAULT = "tubeherd-fatrop"
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
-    result = bench_solver(quiet=args.json, scaling=True)
+    from tubeherd.errors import InputError
+
+    methods = None
+    if getattr(args, "methods", None):
+        methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+        unknown = [m for m in methods if m not in METHODS]
+        if unknown or not methods:
+            raise InputError(
+                f"--methods {args.methods}: unknown {', '.join(unknown) or 'empty list'} "
+                f"(choose from {', '.join(METHODS)})"
+            )
+    problems = load()
+    n = getattr(args, "problems", None)
+    if n is not None:
+        if n < 1:
+            raise InputError(f"--problems {n}: must be at least 1")
+        problems = problems[:n]
+    result = bench_solver(
+        problems, methods, quiet=args.json, scaling=not getattr(args, "no_scaling", False)
+    )
     if getattr(args, "closed_loop", False):
         result["closed_loop"] = closed_loop(quiet=args.json)
     return result
@@ -58,40 +78,47 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 class OptiProblem:
     """The enveloping (7) or transport (22) MPC as most users would write it: CasADi
-    Opti (MX), single objects per stage, IPOPT. Same costs, constraints and tolerance
-    as tubeherd's problem ``ref`` (its settings, arena, horizon, dt)."""
+    Opti (MX), one variable per stage quantity, IPOPT. Same terms (the residuals of
+    :mod:`tubeherd.control.mpc.terms` and of the max-margin method), constraints and
+    tolerance as tubeherd's problem ``ref`` (its settings, arena, horizon, dt).
+
+    Built once, with everything that changes between solves as an Opti parameter
+    (the way tubeherd's problems are built), so that a solve is timed the same way for
+    both: ``build_time`` is the construction (and the first solve, where Opti builds
+    its solver), kept apart.
+    """
 
     def __init__(self, ref, kind: str, tol: float = 1e-6) -> None:  # noqa: ANN001
-        self.ref, self.kind, self.tol = ref, kind, tol
+        from tubeherd.avoidance.maxmargin import d_hyperplane, r_h
 
-    def solve(self, p: RecordedProblem) -> dict[str, Any]:
-        ref, a = self.ref, p.args
-        N, dt, ctrl = ref.N, ref.dt, ref.controller
-        rob = ref.robots
-        ar = ref.arena
-        opti = ca.Opti()
+        t0 = time.perf_counter()
+        self.ref, self.kind = ref, kind
+        N, dt, ctrl, rob, ar = ref.N, ref.dt, ref.controller, ref.robots, ref.arena
+        opti = self.opti = ca.Opti()
         nx = ref.nx
-        X = opti.variable(nx, N + 1)
-        U = opti.variable(4, N)
-        x_init = (
-            np.concatenate([a["robots"].reshape(6), a["q"].reshape(-1)])
-            if self.kind == "envelop"
-            else np.concatenate([a["robots"].reshape(6), a["p_t"]])
+        X = self.X = opti.variable(nx, N + 1)
+        U = self.U = opti.variable(4, N)
+        self.x_init = opti.parameter(nx)
+        opti.subject_to(X[:, 0] == self.x_init)
+        envelop = kind == "envelop"
+        s = ctrl.envelop if envelop else ctrl.transport
+        names = (
+            ("alpha_u", "alpha_d", "alpha_t", "alpha_o")
+            if envelop
+            else ("alpha_u", "alpha_d", "alpha_o")
         )
-        opti.subject_to(X[:, 0] == x_init)
-        if self.kind == "envelop":
-            s = ctrl.envelop
-            m = ref.m
-            J = a["J"]
-            M = (m - 1) // 2
-            w = ref._weights(a.get("weights"))
-        else:
-            s = ctrl.transport
-            J = a["J_t"]
-            w = ref._weights(a.get("weights"))
+        self.w = {n: opti.parameter() for n in names}
+        nJ = 2 * ref.m if envelop else 2
+        self.J = opti.parameter(nJ, 4)
+        self.target = opti.parameter(2)  # p_t (enveloping) or T_z (transport)
+        self.r_t = opti.parameter()
+        self.alpha_theta = opti.parameter()
+        self.planes = [
+            (opti.parameter(2), opti.parameter(), opti.parameter()) for _ in range(ref.n_obstacles)
+        ]
         obj = 0
         lo, hi = ctrl.robot_distance
-        u_lim = np.array([rob.v_max, rob.w_max] * 2)
+        u_lim = rob.limits.bounds
         for k in range(N):
             xk, uk = X[:, k], U[:, k]
             nxt = []
@@ -105,13 +132,12 @@ class OptiProblem:
             rob_next = ca.vertcat(*nxt)
             psi = ca.vertcat(xk[0], xk[1], xk[3], xk[4])
             psi_n = ca.vertcat(rob_next[0], rob_next[1], rob_next[3], rob_next[4])
-            rest = xk[6:] + ca.mtimes(J, psi_n - psi)
-            opti.subject_to(X[:, k + 1] == ca.vertcat(rob_next, rest))
+            dc = ca.mtimes(self.J, psi_n - psi)
+            opti.subject_to(X[:, k + 1] == ca.vertcat(rob_next, xk[6:] + dc))
             opti.subject_to(opti.bounded(-u_lim, uk, u_lim))
-            obj += w["alpha_u"] * costs.F_u(uk, s.Q_u)
-            if self.kind == "transport":
-                dp = ca.mtimes(J, psi_n - psi)
-                opti.subject_to((xk[0] - xk[3]) * dp[1] - (xk[1] - xk[4]) * dp[0] >= 0)  # (22f)
+            obj += self.w["alpha_u"] * ca.sumsqr(terms.residual_input(uk, s.Q_u))
+            if not envelop:
+                opti.subject_to((xk[0] - xk[3]) * dc[1] - (xk[1] - xk[4]) * dc[0] >= 0)  # (22f)
         for k in range(1, N + 1):
             xk = X[:, k]
             chi1, chi2 = xk[0:2], xk[3:5]
@@ -120,47 +146,76 @@ class OptiProblem:
             opti.subject_to(opti.bounded(ar.ymin + r_e, ca.vertcat(xk[1], xk[4]), ar.ymax - r_e))
             dchi = chi1 - chi2
             opti.subject_to(opti.bounded(lo**2, ca.dot(dchi, dchi), hi**2))
-            planes = [(ca.DM(wv), b, 1.0) for wv, b in a["obstacles"]]
-            if self.kind == "envelop":
+            if envelop:
+                m, M = ref.m, (ref.m - 1) // 2
                 q = xk[6:]
                 for j in range(m):
                     opti.subject_to(opti.bounded(ar.xmin, q[2 * j], ar.xmax))
                     opti.subject_to(opti.bounded(ar.ymin, q[2 * j + 1], ar.ymax))
                 pts = [chi1] + [q[2 * j : 2 * j + 2] for j in range(m)] + [chi2]
-                obj += w["alpha_d"] * costs.F_d(costs.p_v(chi1, chi2, q), a["p_t"], s.K_d)
-                if a.get("steer_active"):
-                    obj += a["alpha_theta"] * costs.F_theta(
-                        chi1, chi2, q[2 * M : 2 * M + 2], a["p_t"]
-                    )
-                obj += w["alpha_t"] * costs.F_t(chi1, chi2, q, a["p_t"], a["r_t"], r_e, s.k_t)
-                if planes:
-                    obj += w["alpha_o"] * costs.F_o(pts, planes, s.safe_margin)
+                pv = terms.p_v(chi1, chi2, q)
+                obj += self.w["alpha_d"] * ca.sumsqr(
+                    terms.residual_distance(pv, self.target, s.K_d)
+                )
+                steer = terms.residual_steer(chi1, chi2, q[2 * M : 2 * M + 2], self.target)
+                obj += self.alpha_theta * (ca.sumsqr(steer) - 1.0)
+                obj += self.w["alpha_t"] * ca.sumsqr(
+                    terms.residual_target(chi1, chi2, q, self.target, self.r_t, r_e, s.k_t)
+                )
             else:
                 pt = xk[6:8]
-                r_t = a["r_t"]
-                opti.subject_to(opti.bounded(ar.xmin + r_t, pt[0], ar.xmax - r_t))
-                opti.subject_to(opti.bounded(ar.ymin + r_t, pt[1], ar.ymax - r_t))
-                obj += w["alpha_d"] * costs.F_d(pt, a["T_z"], s.K_d)
-                if planes:
-                    obj += w["alpha_o"] * costs.F_o([chi1, pt, chi2], planes, s.safe_margin)
+                opti.subject_to(opti.bounded(ar.xmin + self.r_t, pt[0], ar.xmax - self.r_t))
+                opti.subject_to(opti.bounded(ar.ymin + self.r_t, pt[1], ar.ymax - self.r_t))
+                obj += self.w["alpha_d"] * ca.sumsqr(
+                    terms.residual_distance(pt, self.target, s.K_d)
+                )
+                pts = [chi1, pt, chi2]
+            for w, b, active in self.planes:
+                for h in pts:
+                    obj += (
+                        self.w["alpha_o"] * active * r_h(d_hyperplane(h, w, b), s.safe_margin) ** 2
+                    )
+        self.obj = obj
         opti.minimize(obj)
-        if "warm_states" in a:
-            guess = ref._guess(x_init, _Warm(a["warm_states"], a["warm_inputs"]), a.get("shift"))
-            st, inp = ref._split(guess)
-            opti.set_initial(X, st.T)
-            opti.set_initial(U, inp.T)
-        else:
-            opti.set_initial(X, np.tile(x_init, (N + 1, 1)).T)
         opti.solver(
             "ipopt",
             {"print_time": False, "error_on_fail": False},
-            {"print_level": 0, "sb": "yes", "tol": self.tol, "max_iter": ctrl.max_iter},
+            {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": ctrl.max_iter},
         )
+        self.construction_time = time.perf_counter() - t0
+
+    def solve(self, p: RecordedProblem) -> dict[str, Any]:
+        ref, a, opti = self.ref, p.args, self.opti
+        envelop = self.kind == "envelop"
+        x_init = (
+            np.concatenate([a["robots"].reshape(6), a["q"].reshape(-1)])
+            if envelop
+            else np.concatenate([a["robots"].reshape(6), a["p_t"]])
+        )
+        opti.set_value(self.x_init, x_init)
+        opti.set_value(self.J, a["J"] if envelop else a["J_t"])
+        opti.set_value(self.target, a["p_t"] if envelop else a["T_z"])
+        opti.set_value(self.r_t, a["r_t"])
+        opti.set_value(
+            self.alpha_theta, a.get("alpha_theta", 0.0) if a.get("steer_active") else 0.0
+        )
+        for name, v in ref.weight_values(ref.settings, ref.weight_names, a.get("weights")).items():
+            opti.set_value(self.w[name], v)
+        obstacles = list(a["obstacles"])
+        for k, (w, b, active) in enumerate(self.planes):
+            used = k < len(obstacles)
+            opti.set_value(w, obstacles[k][0] if used else np.array([1.0, 0.0]))
+            opti.set_value(b, obstacles[k][1] if used else 0.0)
+            opti.set_value(active, 1.0 if used else 0.0)
+        warm = _Warm(a["warm_states"], a["warm_inputs"]) if "warm_states" in a else None
+        st, inp = ref.split(ref.guess(x_init, warm, a.get("shift")))
+        opti.set_initial(self.X, st.T)
+        opti.set_initial(self.U, inp.T)
         t0 = time.perf_counter()
         try:
             sol = opti.solve()
             stats = sol.stats()
-            f = float(sol.value(obj))
+            f = float(sol.value(self.obj))
         except RuntimeError:
             stats = opti.stats()
             f = float("nan")
@@ -181,41 +236,48 @@ class _Warm:
 # ----------------------------------------------------------------------- methods
 
 
-def _tubeherd(**kwargs: Any) -> Callable[[RecordedProblem, dict], dict]:
-    def solve(p: RecordedProblem, cache: dict) -> dict:
-        key = (p.kind, json.dumps(p.setup, sort_keys=True))
-        if key not in cache:
-            cache[key] = build_problem(p, **kwargs)
-        problem = cache[key]
-        r = problem.solve(**p.solve_kwargs())
-        out = {
-            "success": r.success,
-            "iterations": r.iterations,
-            "solve_time": r.solve_time,
-            "objective": r.objective,
-        }
-        if hasattr(problem, "_solver"):  # an nlpsol: its time in function evaluations
-            out["functions_time"] = _functions_time(problem._solver.stats())
-        return out
+@dataclass(frozen=True)
+class Method:
+    """A solver method of the benchmark: ``build(p)`` makes the problem object of a
+    recorded problem's setup (once per setup, timed apart as construction), ``solve(obj,
+    p)`` solves one recorded problem on it (timed: the solver call alone)."""
 
-    return solve
+    build: Callable[[RecordedProblem], Any]
+    solve: Callable[[Any, RecordedProblem], dict]
 
 
-def _opti(p: RecordedProblem, cache: dict) -> dict:
-    key = (p.kind, json.dumps(p.setup, sort_keys=True))
-    if key not in cache:
-        cache[key] = OptiProblem(build_problem(p, solver="ipopt"), p.kind)
-    return cache[key].solve(p)
+def _tubeherd_solve(problem: Any, p: RecordedProblem) -> dict:
+    r = problem.solve(**p.solve_kwargs())
+    out = {
+        "success": r.success,
+        "iterations": r.iterations,
+        "solve_time": r.solve_time,
+        "objective": r.objective,
+    }
+    if r.functions_time is not None:  # an nlpsol: its time in function evaluations
+        out["functions_time"] = r.functions_time
+    return out
 
 
-METHODS: dict[str, Callable[[RecordedProblem, dict], dict]] = {
-    BASELINE: _opti,
+def _tubeherd(**kwargs: Any) -> Method:
+    return Method(lambda p: build_problem(p, **kwargs), _tubeherd_solve)
+
+
+METHODS: dict[str, Method] = {
+    BASELINE: Method(
+        lambda p: OptiProblem(build_problem(p, solver="ipopt"), p.kind),
+        lambda obj, p: obj.solve(p),
+    ),
     "tubeherd-ipopt": _tubeherd(solver="ipopt"),
     "tubeherd-fatrop": _tubeherd(solver="fatrop"),
     "tubeherd-fatrop-jit": _tubeherd(solver="fatrop", jit=True),
     "tubeherd-sqp": _tubeherd(solver="sqp", jit=True),
     "tubeherd-rti": _tubeherd(solver="rti", jit=True),
 }
+
+
+def _setup_key(p: RecordedProblem) -> tuple[str, str]:
+    return p.kind, json.dumps(p.setup, sort_keys=True)
 
 
 def _functions_time(stats: dict[str, Any]) -> float:
@@ -273,17 +335,25 @@ def bench_solver(
     names = list(METHODS if methods is None else methods)
     out_methods = []
     for name in names:
-        cache: dict = {}
-        solve = METHODS[name]
+        method = METHODS[name]
+        built: dict[tuple[str, str], Any] = {}
+        construction = 0.0
+        for p in problems:  # build once per setup, and a first solve, outside the timing
+            key = _setup_key(p)
+            if key not in built:
+                t0 = time.perf_counter()
+                built[key] = method.build(p)
+                method.solve(built[key], p)  # Opti builds its solver here; JIT loads
+                construction += time.perf_counter() - t0
         rows: dict[str, list[dict]] = {"envelop": [], "transport": []}
-        for p in problems[:2]:  # build (and compile) outside the timing
-            solve(p, cache)
         for p in problems:
-            rows[p.kind].append(solve(p, cache))
+            rows[p.kind].append(method.solve(built[_setup_key(p)], p))
         entry = {
             "name": name,
             **_stats(rows["envelop"] + rows["transport"]),
             "by_kind": {k: _stats(v) for k, v in rows.items() if v},
+            "construction_s": construction,
+            "setups": len(built),
         }
         out_methods.append(entry)
         if not quiet:
@@ -298,8 +368,9 @@ def bench_solver(
     dflt = next((m for m in out_methods if m["name"] == DEFAULT), None)
     if base and dflt:
         result["speedup_default_vs_baseline"] = base["median_ms"] / dflt["median_ms"]
-    if scaling:
-        result["scaling"] = scaling_table(quiet=quiet)
+    if not scaling:
+        return result
+    result["scaling"] = scaling_table(quiet=quiet)
     result["floor"] = solver_floor(quiet=quiet)
     if dflt and "solver_ms_per_iteration" in result["floor"]["fatrop"]:
         # what the default's iterations cost inside fatrop alone, at the floor's rate
@@ -329,6 +400,11 @@ def _print_row(e: dict) -> None:
             f"{e['solver_ms_per_iteration']:.3f} inside the solver)"
         )
     print(f"{'':22s} per iteration {e['ms_per_iteration']:.3f} ms{split}", flush=True)
+    print(
+        f"{'':22s} construction {e['construction_s']:.2f} s for {e['setups']} problem setups "
+        "(build and a first solve, not timed above)",
+        flush=True,
+    )
     for k, s in e["by_kind"].items():
         print(
             f"{'':22s} {k:9s} median {s['median_ms']:8.2f}  p95 {s['p95_ms']:8.2f}  "
@@ -348,8 +424,8 @@ def scaling_table(
     """Median solve time of fatrop and of the SQP (cold start, synthetic state: robots
     0.2 m apart, the tube a bulge, the object 0.3 m ahead, one obstacle hyperplane)
     per (m, N)."""
-    from tubeherd.config import Controller, Robots
-    from tubeherd.types import Rect
+    from tubeherd.core import Rect
+    from tubeherd.scenario import ControllerSettings, Robots
 
     rows = []
     robots = np.array([[0.8, 0.25, np.pi / 2], [0.6, 0.25, np.pi / 2]])
@@ -364,7 +440,7 @@ def scaling_table(
         for N in Ns:
             for solver in ("fatrop", "sqp"):
                 P = EnvelopingProblem(
-                    Controller(horizon=N, max_cpu_time=60.0),
+                    ControllerSettings(horizon=N, max_cpu_time=60.0),
                     Robots(initial=((0.8, 0.25, 1.57), (0.6, 0.25, 1.57))),
                     Rect(0.015, 0.015, 1.385, 0.785),
                     m,
@@ -412,11 +488,11 @@ def minimal_ocp(N: int = 30, dt: float = 0.15) -> dict[str, Any]:
     Returns a dict with ``nlp`` (x, f, g, p = [x_init, p_goal]), ``lbx``, ``ubx``,
     ``lbg``, ``ubg`` and ``equality``.
     """
-    from tubeherd.config import Controller, Robots
+    from tubeherd.scenario import ControllerSettings, Robots
 
     rob = Robots.model_fields
     v_max, w_max = rob["v_max"].default, rob["w_max"].default
-    d_lo, d_hi = Controller.model_fields["robot_distance"].default
+    d_lo, d_hi = ControllerSettings.model_fields["robot_distance"].default
     p = ca.SX.sym("p", 8)
     X = [ca.SX.sym(f"x{k}", 6) for k in range(N + 1)]
     U = [ca.SX.sym(f"u{k}", 4) for k in range(N)]
@@ -585,12 +661,10 @@ CLOSED_LOOP = (("fatrop", "fatrop", 4), ("sqp", "sqp", 4), ("rti-Ns1", "rti", 1)
 def closed_loop(quiet: bool = False) -> list[dict[str, Any]]:
     """Each paper scenario (seed 0) with each variant of :data:`CLOSED_LOOP`: outcome,
     envelop and transport time, and the median and largest solve time."""
-    from pathlib import Path
-
-    from tubeherd.config import load_scenario
     from tubeherd.runner import run_mission
+    from tubeherd.scenario import load_scenario, packaged_scenarios
 
-    paths = sorted((Path(__file__).resolve().parents[3] / "scenarios" / "paper").glob("*.yaml"))
+    paths = [name for name in packaged_scenarios() if name.startswith("paper/")]
     rows = []
     for path in paths:
         base = load_scenario(path)

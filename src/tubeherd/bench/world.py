@@ -15,8 +15,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from tubeherd.cli import DEFAULT_SCENARIO, UsageError
-from tubeherd.config import ScenarioError, load_scenario
+from tubeherd.scenario import load_scenario
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -26,13 +25,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 def bench_world(runs: int = 5, seconds: float = 15.0, quiet: bool = False) -> dict[str, Any]:
     """Real-time factor (simulated s per wall s) of the demo scene under the scripted
     drive, on one core: the median over ``runs`` runs of ``seconds`` each."""
-    from tubeherd.sim import World
-    from tubeherd.sim.drive import scripted_command
+    from tubeherd.plants.sim import World
+    from tubeherd.plants.sim.drive import scripted_command
 
-    try:
-        sc = load_scenario(DEFAULT_SCENARIO)
-    except ScenarioError as e:
-        raise UsageError(str(e)) from None
+    sc = load_scenario("demo")
     world = World(sc)
     steps = round(seconds / sc.simulation.control_period)
     rtf, rtf_raw, truth_ms = [], [], []

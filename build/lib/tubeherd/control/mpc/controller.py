@@ -1,0 +1,308 @@
+"""The closed loop of an MPC stage: an ``Observation`` in, a ``Command`` out.
+
+A stage controller (:mod:`tubeherd.control.stages`) holds its MPC problem (built
+once), its online Jacobian estimator and its last plan. Every control period it feeds
+the estimator with the motion observed since the previous period; every N_s periods
+(``control_steps``) it solves its MPC from the current observation, warm-started from
+the previous plan shifted by N_s, and then applies the plan's inputs one per period
+(the paper's section IV-A). It never sees the simulator: only what a camera gives.
+
+A failed solve never stops a run. The fallback chain, each case counted in
+:class:`SolverStats` and every solver call timed in the period's record:
+
+1. a solve that stopped early (iteration or time limit) with a feasible iterate
+   (constraint violation <= 1e-6) is used as it is ("suboptimal");
+2. else apply the previous plan while it has inputs left within 2 N_s periods of its
+   solve ("plan"; further into an old plan the open-loop prediction is not to be
+   trusted);
+3. else re-solve without the lower-weight task terms (the paper's remark on
+   infeasibility: F_d and F_theta are dropped, the safety terms F_t and F_o and the
+   input term stay) ("retry");
+4. else command a safe stop, all zeros ("stop").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tubeherd.control.mpc.transcription import MPCResult
+from tubeherd.core import Command, Observation, Rect
+from tubeherd.model.estimation import JacobianEstimator, make_estimator
+from tubeherd.model.geometry import minimum_enclosing_circle
+from tubeherd.scenario.schema import ControllerSettings, Scenario
+
+__all__ = [
+    "FEASIBLE",
+    "MPCController",
+    "SolveRecord",
+    "SolverStats",
+    "StepRecord",
+    "fill_markers",
+    "inner_arena",
+    "object_circle",
+    "tightened",
+]
+
+#: Largest constraint violation of an early-stopped iterate that is still used, 1.
+FEASIBLE = 1e-6
+
+
+@dataclass
+class SolverStats:
+    """Counts and times of the solves of one controller over a run.
+
+    ``n_solves`` counts every solver call (retries included), and ``solve_times`` and
+    ``iterations`` hold one entry per call; ``failures`` the first solves of a period
+    that did not converge, each then handled by exactly one of ``suboptimal``,
+    ``plan_fallbacks``, a retry (``retries``; ``retries_ok`` of them usable) or, when
+    the retry failed too, ``safe_stops``."""
+
+    n_solves: int = 0
+    failures: int = 0
+    suboptimal: int = 0
+    retries: int = 0
+    retries_ok: int = 0
+    plan_fallbacks: int = 0
+    safe_stops: int = 0
+    solve_times: list[float] = field(default_factory=list)
+    iterations: list[int] = field(default_factory=list)
+    statuses: list[str] = field(default_factory=list)
+
+    @property
+    def fallbacks(self) -> int:
+        return self.retries_ok + self.plan_fallbacks + self.safe_stops
+
+    def merge(self, other: SolverStats) -> SolverStats:
+        return SolverStats(
+            self.n_solves + other.n_solves,
+            self.failures + other.failures,
+            self.suboptimal + other.suboptimal,
+            self.retries + other.retries,
+            self.retries_ok + other.retries_ok,
+            self.plan_fallbacks + other.plan_fallbacks,
+            self.safe_stops + other.safe_stops,
+            self.solve_times + other.solve_times,
+            self.iterations + other.iterations,
+            self.statuses + other.statuses,
+        )
+
+
+@dataclass(frozen=True)
+class SolveRecord:
+    """One solver call: whether it converged, its status, iterations and wall time (s)."""
+
+    success: bool
+    status: str
+    iterations: int
+    solve_time: float
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """What a controller did in one control period (for the run log).
+
+    Attributes:
+        command: the command applied.
+        solved: whether an MPC solve ran this period.
+        result: that solve's result (the accepted one, after any retry), or None.
+        attempts: every solver call of the period, accepted or not.
+        fallback: "", "suboptimal", "plan", "retry" or "stop".
+        p_t, r_t: object centre and radius (minimum enclosing circle).
+        distance: ||p_v - p_t|| (enveloping) or ||p_t - T_z|| (transport).
+        theta: relative orientation (5) with r_2 from (10).
+        alpha_theta: the weight from (11) used by the last solve (enveloping).
+        steer_active: whether the steer term was on.
+        n_obstacles: obstacles within range at the last solve.
+        predicted: the controller's prediction of the next observation's markers
+            (enveloping, (m, 2)) or object centre (transport, (2,)), or None.
+        excitation: the estimator's excitation measure.
+    """
+
+    command: np.ndarray
+    solved: bool
+    result: MPCResult | None
+    attempts: tuple[SolveRecord, ...]
+    fallback: str
+    p_t: np.ndarray
+    r_t: float
+    distance: float
+    theta: float
+    alpha_theta: float
+    steer_active: bool
+    n_obstacles: int
+    predicted: np.ndarray | None
+    excitation: float
+
+
+def tightened(c: ControllerSettings) -> ControllerSettings:
+    """The settings with the robot-distance range (7e)/(22d) tightened by
+    ``distance_margin`` on both sides, so that the real robots, which follow the plan
+    with some lag, stay within the scenario's range."""
+    lo, hi = c.robot_distance
+    g = c.distance_margin
+    return c.model_copy(update={"robot_distance": (lo + g, hi - g)})
+
+
+def inner_arena(scenario: Scenario) -> Rect:
+    """The arena less ``controller.wall_margin`` on every side: the bounds of (7c)-(7d),
+    (22c) and (22e), so that the robots' rims and the tube stop short of the walls."""
+    return scenario.arena.rect.shrunk(scenario.controller.wall_margin)
+
+
+def object_circle(obs: Observation) -> tuple[np.ndarray, float]:
+    """p_t and r_t: centre and radius of the minimum enclosing circle of the objects."""
+    return minimum_enclosing_circle(obs.object_outline)
+
+
+def fill_markers(q: np.ndarray, chi: np.ndarray, fallback: np.ndarray | None) -> np.ndarray:
+    """Markers with NaN rows (occluded) replaced by ``fallback`` rows (a prediction),
+    else by the geometric prior: a blend of the robot positions."""
+    q = np.array(q, dtype=float)
+    bad = ~np.all(np.isfinite(q), axis=1)
+    if np.any(bad):
+        if fallback is not None and np.all(np.isfinite(fallback[bad])):
+            q[bad] = fallback[bad]
+        else:
+            m = len(q)
+            s = np.arange(1, m + 1) / (m + 1)
+            blend = (1 - s)[:, None] * chi[0] + s[:, None] * chi[1]
+            q[bad] = blend[bad]
+    return q
+
+
+def _usable(res: MPCResult) -> bool:
+    """A non-converged result whose iterate is feasible and finite."""
+    return bool(
+        res.constraint_violation <= FEASIBLE
+        and np.isfinite(res.objective)
+        and np.all(np.isfinite(res.inputs))
+    )
+
+
+class MPCController:
+    """The loop every MPC stage shares: estimator, re-solve every N_s, fallbacks.
+
+    A stage subclass sets ``name``, ``outcome`` and ``problem`` and implements
+    :meth:`step` (calling :meth:`_learn`, :meth:`_due`, :meth:`_solve_with_fallbacks`
+    and :meth:`_record`), :meth:`done`, :meth:`regress` and :meth:`_retry_weights`.
+    """
+
+    name: str
+    outcome: str
+    problem: Any
+
+    def __init__(self, scenario: Scenario, estimator_prior: np.ndarray) -> None:
+        self.scenario = scenario
+        c = scenario.controller
+        self.N_s = c.control_steps
+        self.estimator: JacobianEstimator = make_estimator(
+            c.estimator.kind, estimator_prior, window=c.estimator.window, ridge=c.estimator.ridge
+        )
+        self.stats = SolverStats()
+        self.last: StepRecord | None = None
+        self._plan: MPCResult | None = None
+        self._plan_index = 0
+        self._prev: Observation | None = None
+        self._prev_points: np.ndarray | None = None
+        self._attempts: list[SolveRecord] = []
+
+    def summary(self) -> dict[str, Any]:
+        """The stage's own figures for the run's summary (none by default)."""
+        return {}
+
+    def reset(self) -> None:
+        """Forget the estimate and the plan (a new entry into the stage); the solver
+        statistics stay, so that they cover the whole run."""
+        self.estimator.reset()
+        self._plan, self._plan_index, self._prev, self._prev_points = None, 0, None, None
+        self.last = None
+
+    def regress(self, obs: Observation) -> tuple[str, str] | None:
+        """No way back by default."""
+        return None
+
+    def _learn(self, obs: Observation, points: np.ndarray) -> None:
+        """Feed the estimator with the motion since the previous observation."""
+        if self._prev is not None and self._prev_points is not None:
+            self.estimator.update(points - self._prev_points, obs.psi - self._prev.psi)
+        self._prev, self._prev_points = obs, points
+
+    def _solve_with_fallbacks(
+        self, solve: Callable[[dict[str, float] | None], MPCResult]
+    ) -> tuple[MPCResult | None, str]:
+        """Run ``solve(weights)``; on failure walk the fallback chain."""
+        res = solve(None)
+        self._count(res)
+        if res.success:
+            return res, ""
+        self.stats.failures += 1
+        if _usable(res):
+            self.stats.suboptimal += 1
+            return res, "suboptimal"
+        if self._plan is not None and self._plan_index < min(2 * self.N_s, len(self._plan.inputs)):
+            self.stats.plan_fallbacks += 1
+            return None, "plan"
+        retry = solve(self._retry_weights())
+        self._count(retry)
+        self.stats.retries += 1
+        if retry.success or _usable(retry):
+            self.stats.retries_ok += 1
+            return retry, "retry"
+        self.stats.safe_stops += 1
+        return None, "stop"
+
+    def _count(self, res: MPCResult) -> None:
+        self.stats.n_solves += 1
+        self.stats.solve_times.append(res.solve_time)
+        self.stats.iterations.append(res.iterations)
+        self.stats.statuses.append(res.status)
+        self._attempts.append(SolveRecord(res.success, res.status, res.iterations, res.solve_time))
+
+    def _retry_weights(self) -> dict[str, float]:
+        raise NotImplementedError
+
+    def _next_input(self, res: MPCResult | None, fallback: str) -> np.ndarray:
+        if res is not None:
+            self._plan, self._plan_index = res, 0
+        if fallback == "stop" or self._plan is None:
+            self._plan = None
+            return np.zeros(4)
+        u = self._plan.inputs[self._plan_index]
+        self._plan_index += 1
+        return np.array(u, dtype=float)
+
+    def _record(
+        self, solved: bool, res: MPCResult | None, fallback: str, predicted: str, **fields: Any
+    ) -> Command:
+        """The command of this period, kept with the period's :class:`StepRecord` in
+        ``last``; ``predicted`` names the plan's quantity predicted for the next
+        observation ("markers" or "p_t")."""
+        u = self._next_input(res, fallback)
+        self.last = StepRecord(
+            command=u,
+            solved=solved,
+            result=res,
+            attempts=tuple(self._attempts),
+            fallback=fallback,
+            predicted=self._plan_ahead(predicted),
+            excitation=self.estimator.excitation,
+            **fields,
+        )
+        self._attempts = []
+        return Command(u)
+
+    def _plan_ahead(self, name: str) -> np.ndarray | None:
+        """The current plan's prediction (``markers`` or ``p_t``) for the next period."""
+        seq = None if self._plan is None else getattr(self._plan, name)
+        return None if seq is None or self._plan_index >= len(seq) else seq[self._plan_index]
+
+    def _due(self) -> bool:
+        return (
+            self._plan is None
+            or self._plan_index >= self.N_s
+            or self._plan_index >= len(self._plan.inputs)
+        )

@@ -1,0 +1,413 @@
+"""The scenario schema: one pydantic v2 model, SI units, unknown keys rejected.
+
+A scenario describes the arena, the two robots, the tube, the objects, the obstacles,
+the receptacle, and the simulation and controller settings. Every field has a
+description with its unit; ``tubeherd schema`` prints the JSON Schema built from them
+and the README's scenario reference is generated from it. The controller defaults are
+the paper's (section IV-A) where the paper gives them, else measured in closed loop.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from tubeherd.core import CommandLimits, Rect
+
+SCHEMA_VERSION = 1
+
+#: Coordinates and angles: finite, within 10 km (or 10^4 rad) of the origin.
+Finite = Annotated[float, Field(allow_inf_nan=False, ge=-1e4, le=1e4)]
+#: Sizes, weights and physical constants: finite, at most 1e12 in their unit.
+PositiveFloat = Annotated[float, Field(gt=0, le=1e12, allow_inf_nan=False)]
+NonNegFloat = Annotated[float, Field(ge=0, le=1e12, allow_inf_nan=False)]
+Point = tuple[Finite, Finite]
+Pose = tuple[Finite, Finite, Finite]
+Weights4 = tuple[PositiveFloat, PositiveFloat, PositiveFloat, PositiveFloat]
+Weights2 = tuple[PositiveFloat, PositiveFloat]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _registered(kind: str, value: str, names: list[str]) -> str:
+    if value not in names:
+        raise ValueError(f"unknown {kind} {value!r} (choose from {', '.join(names)})")
+    return value
+
+
+# --------------------------------------------------------------------------- world
+
+
+class Arena(_Model):
+    """The walled rectangle the system moves in, lower-left corner at the origin."""
+
+    width: PositiveFloat = Field(1.40, description="inner width along x, m")
+    height: PositiveFloat = Field(0.80, description="inner height along y, m")
+    wall_thickness: PositiveFloat = Field(0.02, description="thickness of the walls, m")
+
+    @property
+    def rect(self) -> Rect:
+        return Rect(0.0, 0.0, self.width, self.height)
+
+
+class Robots(_Model):
+    """The two unicycle robots (eq. 1); r_e of (4) and (15) is ``radius``."""
+
+    radius: PositiveFloat = Field(0.04, description="robot radius r_e, m (Mona: 0.04)")
+    v_max: PositiveFloat = Field(0.15, description="|v| limit of (7b), m/s")
+    w_max: PositiveFloat = Field(0.4, description="|w| limit of (7b), rad/s")
+    mass: PositiveFloat = Field(0.2, description="robot mass, kg")
+    max_force: PositiveFloat = Field(2.0, description="traction force limit, N")
+    initial: tuple[Pose, Pose] = Field(
+        description="start poses [x, y, theta] of robot 1 and robot 2, m and rad; robot 1 is "
+        "on the right of the pair as seen from its open side"
+    )
+
+    @property
+    def limits(self) -> CommandLimits:
+        return CommandLimits(self.v_max, self.w_max)
+
+
+class Tube(_Model):
+    """The flexible tube between the robots; it bulges to the left of robot 1 -> robot 2
+    at the start, so that r_2 of eq. (10) points to its open side."""
+
+    length: PositiveFloat = Field(0.30, description="tube length, m")
+    outer_diameter: PositiveFloat = Field(0.006, description="outer diameter, m")
+    inner_diameter: NonNegFloat = Field(0.004, description="inner diameter, m")
+    young_modulus: PositiveFloat = Field(2.0e7, description="Young's modulus, Pa")
+    mass: PositiveFloat = Field(0.006, description="tube mass, kg")
+    damping: NonNegFloat = Field(0.02, description="Rayleigh damping of the rod, s")
+    friction: NonNegFloat = Field(0.2, description="Coulomb friction coefficient on the floor, 1")
+    segments: Annotated[int, Field(ge=4, le=60)] = Field(
+        12, description="rod elements of the simulation, count (2.5 cm each at 0.30 m)"
+    )
+    markers: Annotated[int, Field(ge=1, le=31)] = Field(
+        3, description="feature points m of eq. (2), count (odd)"
+    )
+
+    @field_validator("markers")
+    @classmethod
+    def _odd(cls, m: int) -> int:
+        if m % 2 == 0:
+            raise ValueError(f"must be odd so that the middle marker q_M exists (got {m})")
+        return m
+
+    @model_validator(mode="after")
+    def _diameters(self) -> Tube:
+        if self.inner_diameter >= self.outer_diameter:
+            raise ValueError(
+                f"inner_diameter {self.inner_diameter} must be below outer_diameter "
+                f"{self.outer_diameter}"
+            )
+        return self
+
+    @property
+    def bending_stiffness(self) -> float:
+        """EI of the hollow circular section, N m^2."""
+        d_o, d_i = self.outer_diameter, self.inner_diameter
+        return self.young_modulus * math.pi * (d_o**4 - d_i**4) / 64.0
+
+
+class ObjectSpec(_Model):
+    """A rigid object that slides on the floor."""
+
+    name: str = Field("object", description="a name for logs and figures")
+    vertices: list[Point] = Field(
+        min_length=3,
+        max_length=500,
+        description="outline in the object's own frame, m (either orientation, convex or "
+        "not, not self-intersecting)",
+    )
+    pose: Pose = Field((0.0, 0.0, 0.0), description="[x, y, theta] of its frame, m and rad")
+    mass: PositiveFloat = Field(0.1, description="mass, kg")
+    friction: NonNegFloat = Field(0.3, description="Coulomb friction coefficient, 1")
+    height: PositiveFloat = Field(0.03, description="prism height, m")
+
+
+class BoxObstacle(_Model):
+    """A static box at any angle."""
+
+    type: Literal["box"] = Field(description="obstacle kind")
+    center: Point = Field(description="centre [x, y], m")
+    size: tuple[PositiveFloat, PositiveFloat] = Field(description="[length, width], m")
+    angle: Finite = Field(0.0, description="rotation about the centre, rad")
+
+
+class CubesObstacle(_Model):
+    """A rectangle of ``nx`` x ``ny`` cubes (the paper's Table I)."""
+
+    type: Literal["cubes"] = Field(description="obstacle kind")
+    center: Point = Field(description="centre [x, y], m")
+    nx: Annotated[int, Field(ge=1, le=100)] = Field(description="cubes along x, count")
+    ny: Annotated[int, Field(ge=1, le=100)] = Field(description="cubes along y, count")
+    side: PositiveFloat = Field(0.03, description="cube side, m")
+    angle: Finite = Field(0.0, description="rotation about the centre, rad")
+
+
+class PolylineObstacle(_Model):
+    """A thick wall along a polyline, such as the paper's snake-shaped wall."""
+
+    type: Literal["polyline"] = Field(description="obstacle kind")
+    points: list[Point] = Field(
+        min_length=2, max_length=200, description="the wall's centre line, m"
+    )
+    thickness: PositiveFloat = Field(0.02, description="wall thickness, m")
+
+
+Obstacle = Annotated[BoxObstacle | CubesObstacle | PolylineObstacle, Field(discriminator="type")]
+
+
+class Receptacle(_Model):
+    """The target zone R_z."""
+
+    center: Point = Field(description="centre T_z [x, y], m")
+    size: tuple[PositiveFloat, PositiveFloat] = Field(description="[width, height], m")
+
+    @property
+    def rect(self) -> Rect:
+        (cx, cy), (sx, sy) = self.center, self.size
+        return Rect(cx - sx / 2, cy - sy / 2, cx + sx / 2, cy + sy / 2)
+
+
+class Simulation(_Model):
+    """The physics simulation and the task's end conditions."""
+
+    timestep: Annotated[float, Field(gt=0, le=0.02)] = Field(
+        0.005, description="physics time step, s"
+    )
+    control_period: PositiveFloat = Field(
+        0.15, description="control period, s (the MPC time step T_s of section IV-A)"
+    )
+    time_limit: PositiveFloat = Field(300.0, description="simulated time limit of a run, s")
+    settle_time: NonNegFloat = Field(
+        0.3, description="zero command after a reset, so the bent tube finds its rest, s"
+    )
+    outline_spacing: PositiveFloat = Field(
+        0.01, description="spacing of the observed object outline points, m"
+    )
+    floor_friction: NonNegFloat = Field(0.01, description="floor friction of the robots, 1")
+    start_jitter: tuple[NonNegFloat, NonNegFloat] = Field(
+        (0.005, 0.02),
+        description="uniform perturbation of the robots' start poses by seed, [m, rad]",
+    )
+    observation_noise: NonNegFloat = Field(
+        0.0, description="standard deviation of the camera's position noise, m"
+    )
+    marker_dropout: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.0, description="probability that a marker is hidden in a period, 1"
+    )
+    latency: Annotated[int, Field(ge=0, le=100)] = Field(
+        0, description="the camera's observations arrive this many control periods late, count"
+    )
+    actuation_lag: NonNegFloat = Field(
+        0.0, description="time constant of a first-order lag of the robots behind their commands, s"
+    )
+    delivered_when: Literal["center_inside", "object_inside"] = Field(
+        "center_inside",
+        description="delivered when p_t is inside the receptacle (the paper's criterion) or "
+        "when the whole object is",
+    )
+
+    @model_validator(mode="after")
+    def _period(self) -> Simulation:
+        n = self.control_period / self.timestep
+        if abs(n - round(n)) > 1e-6:
+            raise ValueError(
+                f"control_period {self.control_period} must be a whole number of timesteps "
+                f"({self.timestep})"
+            )
+        return self
+
+
+# ---------------------------------------------------------------------- controller
+
+
+class EnvelopingSettings(_Model):
+    """Weights and thresholds of Problem 1, eqs. (7)-(21)."""
+
+    alpha_u: NonNegFloat = Field(1.0, description="weight alpha_u of the input term (8), 1")
+    alpha_d: NonNegFloat = Field(10.0, description="weight alpha_d of the distance term (9), 1")
+    alpha_t: NonNegFloat = Field(
+        1.0,
+        description="weight alpha_t of (14), 1; with 100 the penalty's curvature at r_0 "
+        "(alpha_t k_t / r_0^4) made half the recorded solves hit the iteration limit and "
+        "fig8c stall in contact",
+    )
+    alpha_o: NonNegFloat = Field(100.0, description="weight alpha_o of the obstacle term (19), 1")
+    Q_u: Weights4 = Field(
+        (1.0, 0.1, 1.0, 0.1), description="diagonal of Q_u in (8), [s^2/m^2, s^2, ...]"
+    )
+    K_d: Weights2 = Field((1.0, 1.0), description="diagonal of K_d in (9), 1/m^2")
+    k_t: PositiveFloat = Field(1.0, description="repulsive gain k_t of (15), m^2")
+    object_margin: NonNegFloat = Field(
+        0.01, description="added to r_0 of (15): the soft constraint keeps this clearance, m"
+    )
+    d_a: PositiveFloat = Field(
+        0.35, description="steer term active below this ||p_v - p_t||, m (section IV-A)"
+    )
+    safe_margin: PositiveFloat = Field(0.05, description="d_min of eq. (20), m")
+    done_distance: PositiveFloat = Field(
+        0.02, description="enveloping complete when ||p_v - p_t|| is within this, m"
+    )
+    done_theta: PositiveFloat = Field(0.2, description="and theta of (5) within this, rad")
+
+
+class TransportSettings(_Model):
+    """Weights and thresholds of Problem 2, eqs. (22)-(26)."""
+
+    alpha_u: NonNegFloat = Field(1.0, description="weight of the input term (8) in (22a), 1")
+    alpha_d: NonNegFloat = Field(10.0, description="weight of the distance term (23), 1")
+    alpha_o: NonNegFloat = Field(100.0, description="weight of the obstacle term (24), 1")
+    Q_u: Weights4 = Field(
+        (1.0, 0.1, 1.0, 0.1), description="diagonal of Q_u in (8), [s^2/m^2, s^2, ...]"
+    )
+    K_d: Weights2 = Field((1.0, 1.0), description="diagonal of K_d in (23), 1/m^2")
+    safe_margin: PositiveFloat = Field(
+        0.10, description="d_min of eq. (24), m; larger than in (20)"
+    )
+    escape_patience: Annotated[int, Field(ge=1)] = Field(
+        3,
+        description="control periods in a row with the object outside the tube's loop "
+        "before the mission goes back to enveloping, count",
+    )
+
+
+class EstimatorSettings(_Model):
+    """The online estimators of J (2) and J_t (6)."""
+
+    kind: Literal["lsq", "broyden"] = Field(
+        "lsq", description="sliding-window least squares, or Broyden's rank-one update"
+    )
+    window: Annotated[int, Field(ge=2, le=1000)] = Field(
+        10, description="samples in the least-squares window, count"
+    )
+    ridge: NonNegFloat = Field(
+        1e-4,
+        description="weight of the prior in the fit, m^2 (10 mm of motion). 1e-6 predicts one "
+        "step 3x better open loop but plans worse in closed loop (fig9b: enveloping 2.4 s vs "
+        "8.9 s, and a contact)",
+    )
+
+
+class ControllerSettings(_Model):
+    """MPC settings; the defaults are the paper's (section IV-A) where it gives them."""
+
+    horizon: Annotated[int, Field(ge=2, le=200)] = Field(
+        30, description="prediction horizon N, steps"
+    )
+    control_steps: Annotated[int, Field(ge=1)] = Field(
+        4, description="N_s: inputs applied per solve, steps"
+    )
+    robot_distance: tuple[PositiveFloat, PositiveFloat] = Field(
+        (0.12, 0.27), description="[d_min, d_max] of (7e)/(22d), m"
+    )
+    solver: str = Field(
+        "fatrop",
+        description="MPC solver back end: fatrop (interior point, the default), ipopt (the "
+        "paper's), sqp (tubeherd's condensed SQP) or rti (its real-time iteration)",
+        json_schema_extra=lambda s: s.update(enum=_backend_names()),
+    )
+    avoidance: str = Field(
+        "maxmargin",
+        description="obstacle avoidance method: maxmargin (16)-(21) or apf (Khatib's "
+        "repulsion, the paper's baseline), or one registered by a plug-in",
+        json_schema_extra=lambda s: s.update(enum=_avoidance_names()),
+    )
+    obstacle_range: PositiveFloat = Field(0.3, description="obstacles nearer than this are used, m")
+    obstacle_slots: Annotated[int, Field(ge=0, le=16)] = Field(
+        4, description="obstacles the MPC considers at once (the nearest), count"
+    )
+    distance_margin: NonNegFloat = Field(
+        0.01, description="(7e)/(22d) tightened by this on both sides in the MPC, m"
+    )
+    wall_margin: NonNegFloat = Field(
+        0.015, description="robots, markers and object kept this far inside the walls, m"
+    )
+    tolerance: PositiveFloat = Field(
+        1e-6,
+        description="convergence tolerance of fatrop and IPOPT, 1 (at 1e-8 fatrop often fails "
+        "to terminate where an optimum lies on the C1 kink of (15) or (20))",
+    )
+    sqp_tolerance: PositiveFloat = Field(
+        1e-4,
+        description="the SQP converges when no input moves by more than this share of its range, 1",
+    )
+    rti_step: PositiveFloat = Field(
+        0.1,
+        description="the real-time iteration keeps its one step when it moves no input by "
+        "more than this share of its range, 1",
+    )
+    max_iter: Annotated[int, Field(ge=1)] = Field(100, description="solver iteration limit, count")
+    max_cpu_time: PositiveFloat = Field(0.5, description="solver time limit (IPOPT, SQP), s")
+    envelop: EnvelopingSettings = EnvelopingSettings()
+    transport: TransportSettings = TransportSettings()
+    estimator: EstimatorSettings = EstimatorSettings()
+
+    @field_validator("solver")
+    @classmethod
+    def _solver(cls, v: str) -> str:
+        return _registered("solver", v, _backend_names())
+
+    @field_validator("avoidance")
+    @classmethod
+    def _avoidance(cls, v: str) -> str:
+        return _registered("avoidance method", v, _avoidance_names())
+
+    @model_validator(mode="after")
+    def _ranges(self) -> ControllerSettings:
+        lo, hi = self.robot_distance
+        if lo >= hi:
+            raise ValueError(
+                f"robot_distance {list(self.robot_distance)}: minimum must be below maximum"
+            )
+        if lo + 2 * self.distance_margin >= hi:
+            raise ValueError(
+                f"distance_margin {self.distance_margin} leaves no robot distance: the MPC "
+                f"would need {lo + self.distance_margin:.3f} <= d <= {hi - self.distance_margin:.3f}"
+            )
+        if self.control_steps > self.horizon:
+            raise ValueError(
+                f"control_steps {self.control_steps} must not exceed horizon {self.horizon}"
+            )
+        return self
+
+
+def _backend_names() -> list[str]:
+    from tubeherd.control.mpc.backends import BACKENDS
+
+    return sorted(BACKENDS)
+
+
+def _avoidance_names() -> list[str]:
+    from tubeherd.avoidance import AVOIDANCE
+
+    return sorted(AVOIDANCE)
+
+
+class Scenario(_Model):
+    """A whole mission: world, simulation and controller."""
+
+    schema_version: Literal[1] = Field(description="version of this schema")
+    name: str = Field(description="the scenario's name: runs are written under it")
+    description: str = Field("", description="one line on what the scenario tests")
+    arena: Arena = Arena()
+    robots: Robots
+    tube: Tube = Tube()
+    objects: list[ObjectSpec] = Field(min_length=1, max_length=20, description="the objects")
+    obstacles: list[Obstacle] = Field([], max_length=100, description="static obstacles")
+    receptacle: Receptacle
+    simulation: Simulation = Simulation()
+    controller: ControllerSettings = ControllerSettings()
+
+
+def json_schema() -> dict[str, Any]:
+    """The JSON Schema of a scenario file (for editors and ``tubeherd schema``)."""
+    schema = Scenario.model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "tubeherd scenario"
+    return schema

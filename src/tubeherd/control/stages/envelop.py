@@ -1,0 +1,344 @@
+"""The enveloping stage: Problem 1 and its MPC (7), section III-A.
+
+The system drives its virtual centre p_v (3) onto the object's centre p_t and turns
+its open side to the object (theta of (5) to 0) without touching it, avoiding
+obstacles with a registered avoidance method (max-margin (16)-(21) by default).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from tubeherd.avoidance import make_avoidance
+from tubeherd.control.mpc import terms
+from tubeherd.control.mpc.controller import (
+    MPCController,
+    fill_markers,
+    inner_arena,
+    object_circle,
+    tightened,
+)
+from tubeherd.control.mpc.terms import Term
+from tubeherd.control.mpc.transcription import (
+    MPCResult,
+    ShootingProblem,
+    StateLayout,
+    robots_state,
+)
+from tubeherd.core import Command, Observation, Rect, Stage
+from tubeherd.model.estimation import marker_prior
+from tubeherd.model.kinematics import relative_orientation, virtual_center
+from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
+
+__all__ = ["EnvelopingController", "EnvelopingProblem"]
+
+
+class EnvelopingProblem(ShootingProblem):
+    """Problem 1: the enveloping MPC of eq. (7).
+
+    State per stage ``[robot1, robot2, q]`` (6 + 2m: the poses and the stacked markers
+    q_1..q_m), input ``u = [v1, w1, v2, w2]``. Objective (7a) with the terms (8), (9),
+    the steer term with (10), (14)-(15) and the obstacle term of the avoidance method
+    ((19)-(21) for max-margin); constraints (7b)-(7e), with (7e) written as
+    d_min^2 <= ||chi_1 - chi_2||^2 <= d_max^2 (smooth, same set). The markers follow
+    q[k+1] = q[k] + J (psi[k+1] - psi[k]), eq. (2) with J fixed over the horizon.
+
+    Parameters
+    ----------
+    controller : ControllerSettings
+        Horizon, limits, solver and the weights of ``controller.envelop``.
+    robots : Robots
+        Radius r_e and the input limits of (7b).
+    arena : Rect
+        The bounded environment of (7c)-(7d).
+    m : int
+        Number of markers (odd).
+    n_obstacles : int, optional
+        Obstacle slots (default ``controller.obstacle_slots``); unused slots are off.
+    solver : str, optional
+        A registered back end (default ``controller.solver``).
+    dt : float
+        Time step of the prediction, s (the control period, 0.15 s in the paper).
+    solver_options : dict, optional
+        Extra options of the solver plugin.
+    jit : bool, optional
+        Compile the problem's functions (cached on disk). None, the default: the
+        back end's default (the SQP's, seconds once; not fatrop's or IPOPT's).
+    """
+
+    weight_names = ("alpha_u", "alpha_d", "alpha_t", "alpha_o")
+
+    def __init__(
+        self,
+        controller: ControllerSettings,
+        robots: Robots,
+        arena: Rect,
+        m: int,
+        n_obstacles: int | None = None,
+        solver: str | None = None,
+        *,
+        dt: float = 0.15,
+        solver_options: dict[str, Any] | None = None,
+        jit: bool | None = None,
+    ) -> None:
+        if m < 1 or m % 2 == 0:
+            raise ValueError(f"m must be a positive odd number, got {m}")
+        super().__init__(
+            controller,
+            robots,
+            arena,
+            StateLayout("q", 2 * m),
+            backend=solver,
+            dt=dt,
+            jit=jit,
+            solver_options=solver_options,
+        )
+        self.m = m
+        s = self.settings = controller.envelop
+        slots = controller.obstacle_slots if n_obstacles is None else n_obstacles
+        self.n_obstacles = slots
+        self.avoidance = make_avoidance(
+            controller.avoidance,
+            slots=slots,
+            n_points=m + 2,
+            d_min=s.safe_margin,
+            obstacle_range=controller.obstacle_range,
+        )
+        self.param("x_init", self.nx)
+        J = ca.reshape(self.param("J", 2 * m * 4), 2 * m, 4)
+        self._p_t = self.param("p_t", 2)
+        self._r_t = self.param("r_t", 1)[0]
+        a = {name: self.param(name, 1)[0] for name in ("alpha_u", "alpha_d", "alpha_theta")}
+        a.update({name: self.param(name, 1)[0] for name in ("alpha_t", "alpha_o")})
+        steer_active = self.param("steer_active", 1)[0]
+        self.avoidance.declare(self.param)
+        self.build(
+            J,
+            {
+                "F_u": a["alpha_u"],
+                "F_d": a["alpha_d"],
+                "F_theta": a["alpha_theta"] * steer_active,
+                "F_t": a["alpha_t"],
+                "F_o": a["alpha_o"],
+            },
+            s.Q_u,
+        )
+
+    def _points(self, x: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX, list[ca.SX]]:
+        L, m = self.layout, self.m
+        chi1, chi2, q = x[L.chi(1)], x[L.chi(2)], x[L.rest]
+        return chi1, chi2, q, [chi1] + [q[2 * j : 2 * j + 2] for j in range(m)] + [chi2]
+
+    def state_terms(self, x: ca.SX) -> list[Term]:
+        s, w, M = self.settings, self._weights_sym, (self.m - 1) // 2
+        chi1, chi2, q, pts = self._points(x)
+        p_t = self._p_t
+        return [
+            Term("F_d", w["F_d"], terms.residual_distance(terms.p_v(chi1, chi2, q), p_t, s.K_d)),
+            Term(
+                "F_theta",
+                w["F_theta"],
+                terms.residual_steer(chi1, chi2, q[2 * M : 2 * M + 2], p_t),
+                offset=1.0,
+            ),
+            Term(
+                "F_t",
+                w["F_t"],
+                terms.residual_target(chi1, chi2, q, p_t, self._r_t, self.robots.radius, s.k_t),
+            ),
+            Term("F_o", w["F_o"], ca.vertcat(*self.avoidance.residuals(pts), ca.SX(0, 1))),
+        ]
+
+    def carried_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(7d): the markers inside the arena."""
+        a, m = self.arena, self.m
+        return np.array([a.xmin, a.ymin] * m), np.array([a.xmax, a.ymax] * m)
+
+    def solve(
+        self,
+        robots: np.ndarray,
+        q: np.ndarray,
+        J: np.ndarray,
+        p_t: np.ndarray,
+        r_t: float,
+        obstacles: Sequence = (),
+        alpha_theta: float = 0.0,
+        steer_active: bool = False,
+        weights: dict[str, float] | None = None,
+        warm: MPCResult | None = None,
+        shift: int | None = None,
+    ) -> MPCResult:
+        """Solve problem (7) from the measured state.
+
+        Parameters
+        ----------
+        robots : (2, 3)
+            Measured ``[x, y, theta]`` of robot 1 and robot 2.
+        q : (m, 2)
+            Measured markers, robot 1 to robot 2.
+        J : (2m, 4)
+            Jacobian of eq. (2) (estimated from feedback).
+        p_t : (2,)
+            Object centre (centre of its minimum enclosing circle).
+        r_t : float
+            Radius of the minimum enclosing circle (the controller adds its margin).
+        obstacles : sequence
+            The avoidance method's feedback, one item per obstacle
+            (:meth:`~tubeherd.avoidance.AvoidanceMethod.feedback`): a ``(w, b)``
+            hyperplane for max-margin, an (m + 2, 2) array of closest points for APF.
+        alpha_theta : float
+            Weight of the steer term, eq. (11) (see :func:`terms.alpha_theta`).
+        steer_active : bool
+            Whether the steer term is on (the caller's ||p^v - p_t|| < d_a test).
+        weights : dict, optional
+            Overrides of ``alpha_u``, ``alpha_d``, ``alpha_t``, ``alpha_o``
+            (e.g. zeros for an infeasibility retry); other keys are errors.
+        warm : MPCResult, optional
+            A previous result to warm-start from, shifted by ``shift``.
+        shift : int, optional
+            Steps to shift the warm start (default ``controller.control_steps``).
+
+        Returns
+        -------
+        MPCResult
+            Never raises on a solver failure: ``success`` is then False.
+        """
+        m, N = self.m, self.N
+        q = np.asarray(q, dtype=float)
+        if q.shape != (m, 2):
+            raise ValueError(f"q must be ({m}, 2), got {q.shape}")
+        J = np.asarray(J, dtype=float)
+        if J.shape != (2 * m, 4):
+            raise ValueError(f"J must be ({2 * m}, 4), got {J.shape}")
+        x_init = np.concatenate([robots_state(robots), q.reshape(-1)])
+        values = {
+            "x_init": x_init,
+            "J": J.reshape(-1, order="F"),
+            "p_t": np.asarray(p_t, dtype=float).reshape(2),
+            "r_t": float(r_t),
+            "alpha_theta": float(alpha_theta),
+            "steer_active": 1.0 if steer_active else 0.0,
+            **self.weight_values(self.settings, self.weight_names, weights),
+            **self.avoidance.values(list(obstacles)),
+        }
+        return self.solve_packed(
+            self.pack(values),
+            x_init,
+            warm,
+            shift,
+            finish=lambda states: {"markers": states[:, self.layout.rest].reshape(N + 1, m, 2)},
+        )
+
+
+class EnvelopingController(MPCController):
+    """Problem 1 in closed loop (section III-A): drive p_v to p_t and theta to 0 without
+    touching the object, avoiding obstacles."""
+
+    name = Stage.ENVELOP
+    outcome = "enveloped"
+
+    def __init__(
+        self, scenario: Scenario, *, n_obstacles: int | None = None, solver: str | None = None
+    ):
+        m = scenario.tube.markers
+        super().__init__(scenario, marker_prior(m))
+        self.m = m
+        self.settings = scenario.controller.envelop
+        self.problem = EnvelopingProblem(
+            tightened(scenario.controller),
+            scenario.robots,
+            inner_arena(scenario),
+            m,
+            n_obstacles,
+            solver,
+            dt=scenario.simulation.control_period,
+        )
+
+    def errors(self, obs: Observation) -> tuple[float, float]:
+        """The two targets of Problem 1: ||p_v - p_t|| (3) and theta (5) with r_2 from (10)."""
+        p_t, _ = object_circle(obs)
+        q = fill_markers(obs.markers, obs.chi, None)
+        dist = float(np.linalg.norm(virtual_center(obs.chi, q) - p_t))
+        return dist, relative_orientation(p_t, obs.chi, q, use_eq10=True)
+
+    def done(self, obs: Observation) -> str | None:
+        """Enveloping is complete: ||p_v - p_t|| and theta within their thresholds."""
+        distance, theta = self._errors = self.errors(obs)
+        s = self.settings
+        if distance <= s.done_distance and theta <= s.done_theta:
+            return "||p_v - p_t|| and theta within their thresholds"
+        return None
+
+    def summary(self) -> dict[str, Any]:
+        """The errors of the last completion test: the final ||p_v - p_t|| and theta."""
+        e = getattr(self, "_errors", None)
+        return {
+            "final_distance_m": None if e is None else e[0],
+            "final_theta_rad": None if e is None else e[1],
+        }
+
+    def _retry_weights(self) -> dict[str, float]:
+        s = self.settings
+        return {"alpha_u": s.alpha_u, "alpha_d": 0.0, "alpha_t": s.alpha_t, "alpha_o": s.alpha_o}
+
+    def step(self, obs: Observation) -> Command:
+        """The command for the next control period."""
+        s, m = self.settings, self.m
+        predicted = self._plan_ahead("markers")
+        q = fill_markers(obs.markers, obs.chi, predicted)
+        self._learn(obs, obs.markers.reshape(-1))
+        p_t, r_t = object_circle(obs)
+        chi = obs.chi
+        p_v = virtual_center(chi, q)
+        distance = float(np.linalg.norm(p_v - p_t))
+        theta = relative_orientation(p_t, chi, q, use_eq10=True)
+        steer = distance < s.d_a
+        res, fallback = None, ""
+        a_theta = self.last.alpha_theta if self.last else 0.0
+        n_obs = self.last.n_obstacles if self.last else 0
+        solved = self._due()
+        if solved:
+            J = self.estimator.J
+            a_theta = 0.0
+            if steer:
+                M = (m - 1) // 2
+                g_d = terms.grad_F_d(chi, q, p_t, s.K_d, J, m)
+                g_t = terms.grad_F_theta(chi, q[M], p_t, J, m)
+                a_theta = terms.alpha_theta(s.alpha_d, g_d, g_t)
+            points = np.vstack([chi[0], q, chi[1]])
+            obstacles = self.problem.avoidance.feedback(points, obs.obstacles)
+            n_obs = len(obstacles)
+
+            def solve(weights: dict[str, float] | None) -> MPCResult:
+                return self.problem.solve(
+                    obs.robots,
+                    q,
+                    J,
+                    p_t,
+                    r_t + s.object_margin,
+                    obstacles,
+                    alpha_theta=a_theta if weights is None else 0.0,
+                    steer_active=steer and weights is None,
+                    weights=weights,
+                    warm=self._plan,
+                    shift=self._plan_index,
+                )
+
+            res, fallback = self._solve_with_fallbacks(solve)
+        return self._record(
+            solved,
+            res,
+            fallback,
+            "markers",
+            p_t=p_t,
+            r_t=r_t,
+            distance=distance,
+            theta=theta,
+            alpha_theta=a_theta,
+            steer_active=steer,
+            n_obstacles=n_obs,
+        )
