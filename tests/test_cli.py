@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from tubeherd.cli import main
@@ -27,11 +28,14 @@ def test_show_rejects_an_output_that_is_not_a_png(tmp_path, capsys):
     assert "--out" in capsys.readouterr().err
 
 
-def test_bench_world_json_has_the_real_time_factor(capsys):
-    assert main(["bench", "world", "--json", "--runs", "1", "--seconds", "0.6"]) == 0
-    result = json.loads(capsys.readouterr().out)
-    assert result["real_time_factor"] > 0 and result["real_time_factor_bare_mujoco"] > 0
-    assert result["simulated_s_per_run"] == 0.6
+def test_bench_world_json_is_one_consistent_object(capsys):
+    assert main(["bench", "world", "--json", "--runs", "2", "--seconds", "0.6"]) == 0
+    result = json.loads(capsys.readouterr().out)  # the whole stdout is one JSON object
+    assert result["scenario"] == "demo" and result["runs"] == 2
+    assert result["simulated_s_per_run"] == pytest.approx(0.6)
+    rtf, bare = result["real_time_factor"], result["real_time_factor_bare_mujoco"]
+    assert result["overhead_fraction"] == pytest.approx(1 - rtf / bare)
+    assert result["real_time_factor_min"] <= rtf
 
 
 def test_bench_rejects_bad_counts(capsys):

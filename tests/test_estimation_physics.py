@@ -121,7 +121,8 @@ def test_object_prediction_error_is_within_3_cm_while_dragged(figures):
     d = figures["default"]["all"]
     one, four = d["object_one_step_error_m"], d["object_ns_step_error_m"]
     assert one["norm"]["n"] >= 150 and four["norm"]["n"] >= 150
-    assert one["norm"]["fraction_within"] == 1.0  # p95 measured 2.5 mm
+    assert one["norm"]["fraction_within"] == 1.0
+    assert one["norm"]["p95"] <= 4e-3  # measured 2.5 mm (the paper's bound is 30 mm)
     for c in "xy":
         assert one[c]["fraction_within"] == 1.0
         assert four[c]["fraction_within"] >= 0.95

@@ -108,10 +108,47 @@ def test_mec_many_points_on_circle() -> None:
     pts = np.column_stack([3 + 0.2 * np.cos(ang), -1 + 0.2 * np.sin(ang)])
     pts = np.vstack([pts, rng.uniform(-0.1, 0.1, (200, 2)) + [3, -1]])
     c, r = minimum_enclosing_circle(pts)
-    r_ref = minimum_enclosing_circle(pts[::-1])[1]
     np.testing.assert_allclose(c, [3, -1], atol=1e-4)  # points cover the circle densely
     assert r == pytest.approx(0.2, abs=1e-12 + 1e-4) and r <= 0.2 + 1e-12
-    assert r == pytest.approx(r_ref, rel=1e-12)
+
+
+def _brute_force_mec(pts: np.ndarray) -> float:
+    """The smallest of the circles through two or three of the points that hold them all:
+    the definition of the minimum enclosing circle, by exhaustion (an independent oracle)."""
+    best = np.inf
+    n = len(pts)
+    for i in range(n):
+        for j in range(i + 1, n):
+            cands = [((pts[i] + pts[j]) / 2, np.linalg.norm(pts[i] - pts[j]) / 2)]
+            for k in range(j + 1, n):
+                a, b, c = pts[i], pts[j], pts[k]
+                d = 2 * (a[0] * (b[1] - c[1]) + b[0] * (c[1] - a[1]) + c[0] * (a[1] - b[1]))
+                if abs(d) < 1e-12:
+                    continue
+                ux = (
+                    (a @ a) * (b[1] - c[1]) + (b @ b) * (c[1] - a[1]) + (c @ c) * (a[1] - b[1])
+                ) / d
+                uy = (
+                    (a @ a) * (c[0] - b[0]) + (b @ b) * (a[0] - c[0]) + (c @ c) * (b[0] - a[0])
+                ) / d
+                centre = np.array([ux, uy])
+                cands.append((centre, np.linalg.norm(a - centre)))
+            for centre, rad in cands:
+                if rad < best and np.all(
+                    np.linalg.norm(pts - centre, axis=1) <= rad * (1 + 1e-9) + 1e-12
+                ):
+                    best = rad
+    return best
+
+
+def test_mec_matches_the_definition_by_exhaustion() -> None:
+    rng = np.random.default_rng(5)
+    for n in (3, 4, 7, 12, 18):
+        for _ in range(6):
+            pts = rng.normal(0.0, 0.1, (n, 2)) + rng.uniform(-1, 1, 2)
+            c, r = minimum_enclosing_circle(pts)
+            assert r == pytest.approx(_brute_force_mec(pts), rel=1e-9)
+            assert np.all(np.linalg.norm(pts - c, axis=1) <= r * (1 + 1e-9))
 
 
 def test_convex_hull_square_with_collinear_and_interior_points() -> None:

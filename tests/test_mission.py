@@ -145,33 +145,66 @@ def test_fig8b_is_enveloped_without_contact_and_delivered(fig8b_mission):
 
 
 def test_fig8b_regression(fig8b_mission):
-    # Stored reference (fatrop, seed 0): enveloping 3.45 s, transport 4.35 s; over the
-    # tuning of this session they ranged 3.4-3.6 s and 4.2-4.7 s. A change of the
-    # controller, the estimator or the physics that moves them further must be looked at.
+    # Stored reference (fatrop, seed 0; deterministic: fatrop has no time limit):
+    # enveloping 3.45 s, transport 4.35 s. One control period either way is allowed; a
+    # change of the controller, the estimator or the physics that moves them further
+    # must be looked at (and the reference updated).
     _, _, s = fig8b_mission
-    assert s["times"]["envelop_s"] == pytest.approx(3.45, abs=0.6)
-    assert s["times"]["transport_s"] == pytest.approx(4.35, abs=1.2)
-    # Measured: tube error p95 0.020 m, object error p50 0.006 m; the bounds are 2x that.
+    assert s["times"]["envelop_s"] == pytest.approx(3.45, abs=0.151)
+    assert s["times"]["transport_s"] == pytest.approx(4.35, abs=0.151)
+    # Measured: tube error p95 0.020 m, object error p50 0.006 m; within 25 % of that.
     pe = s["prediction_error"]
-    assert pe["tube_sum_m_p95"] < 0.04
-    assert pe["object_m_p50"] < 0.012
+    assert pe["tube_sum_m_p95"] == pytest.approx(0.020, rel=0.25)
+    assert pe["object_m_p50"] == pytest.approx(0.006, rel=0.25)
 
 
-def test_summary_has_every_key_of_the_design_note(fig8b_mission):
+def test_the_summary_agrees_with_the_log(fig8b_mission):
+    """Every figure of summary.json recomputed from the run log, which is written
+    independently step by step."""
     _, out, s = fig8b_mission
     on_disk = json.loads((out / SUMMARY_NAME).read_text())
-    assert on_disk["outcome"] == s["outcome"]
-    for key in ("scenario", "avoidance", "seed", "success", "outcome"):
-        assert key in on_disk
-    expected = {
+    assert on_disk == json.loads(json.dumps(on_disk)) and on_disk["outcome"] == s["outcome"]
+    header, steps, end = read_log(out / LOG_NAME)
+    assert end["summary"]["times"]["total_s"] == on_disk["times"]["total_s"] == steps[-1]["t"]
+    period = header["scenario"]["simulation"]["control_period"]
+    stages = [r["stage"] for r in steps]
+    assert on_disk["times"]["envelop_s"] == pytest.approx(period * stages.count("envelop"))
+    assert on_disk["times"]["transport_s"] == pytest.approx(period * stages.count("transport"))
+    first_transport = steps[stages.index("transport")]["t"]
+    assert on_disk["times"]["envelop_done_s"] == pytest.approx(first_transport)
+    attempts = [a for r in steps for a in r.get("solver", {}).get("attempts", [])]
+    sol = on_disk["solver"]
+    assert sol["n_solves"] == len(attempts)
+    ms = [1e3 * a["solve_time"] for a in attempts]
+    assert sol["median_ms"] == pytest.approx(np.median(ms)) and sol["max_ms"] == pytest.approx(
+        max(ms)
+    )
+    assert sol["failures"] == sum(
+        not r["solver"]["attempts"][0]["success"]
+        for r in steps
+        if r.get("solver", {}).get("attempts")
+    )
+    truth = [r["truth"]["clearance"] for r in steps]
+    wall = min(min(c["tube_wall"], c["robot_wall"]) for c in truth)
+    assert on_disk["clearance"]["min_wall_m"] == pytest.approx(wall)
+    env = [r["truth"]["clearance"] for r in steps if r["stage"] == "envelop"]
+    obj = min(min(c["tube_object"], c["robot_object"]) for c in env)
+    assert on_disk["envelop"]["min_object_clearance_m"] == pytest.approx(obj)
+    d = [np.linalg.norm(np.subtract(*np.asarray(r["robots"])[:, :2])) for r in steps]
+    assert on_disk["robot_distance_m"] == pytest.approx({"min": min(d), "max": max(d)})
+    last = np.asarray(steps[-1]["objects"][0])
+    rz = Rect(**header["receptacle"])
+    assert on_disk["transport"]["in_receptacle"] is True
+    assert on_disk["transport"]["whole_object_in_receptacle"] == bool(rz.contains(last).all())
+    # the design note's keys are there
+    for group, keys in {
         "times": {"envelop_s", "transport_s", "total_s", "wall_s"},
         "envelop": {"final_distance_m", "final_theta_rad", "min_object_clearance_m"},
         "transport": {"object_final_xy", "in_receptacle"},
         "clearance": {"min_obstacle_m", "min_wall_m"},
         "solver": {"n_solves", "median_ms", "p95_ms", "max_ms", "failures", "fallbacks"},
         "prediction_error": {"tube_sum_m_p50", "tube_sum_m_p95", "object_m_p50", "object_m_p95"},
-    }
-    for group, keys in expected.items():
+    }.items():
         assert keys <= set(on_disk[group]), group
 
 
@@ -190,17 +223,59 @@ def test_the_log_holds_every_step_and_the_stage_transitions(fig8b_mission):
             assert {"status", "iterations", "solve_time_s", "costs"} <= set(r["solver"])
 
 
-def test_replay_reproduces_the_figures_from_the_log(fig8b_mission, tmp_path):
+def test_replay_draws_the_figures_from_the_log_alone(fig8b_mission, tmp_path):
+    """replay in another folder gives the run's own figures; and they follow the log: a
+    log whose robots are moved gives a different snapshot."""
     _, out, _ = fig8b_mission
-    first = make_figures(out / LOG_NAME, out)
-    assert main(["replay", str(out / LOG_NAME), "--out", str(tmp_path)]) == 0
-    for path in first:
-        a, b = Image.open(path), Image.open(tmp_path / path.name)
-        assert a.size == b.size
-        if path.suffix == ".png":
-            assert np.array_equal(np.asarray(a), np.asarray(b))
-        else:
-            assert a.n_frames == b.n_frames > 10
+    assert (
+        main(
+            [
+                "run",
+                str(SCENARIOS / "paper" / "fig8b.yaml"),
+                "--out",
+                str(tmp_path / "run"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert main(["replay", str(tmp_path / "run"), "--out", str(tmp_path / "again")]) == 0
+    for name in ("snapshots.png", "timeseries.png"):
+        a = np.asarray(Image.open(tmp_path / "run" / name))
+        b = np.asarray(Image.open(tmp_path / "again" / name))
+        assert np.array_equal(a, b), name
+    gif_a, gif_b = (
+        Image.open(tmp_path / "run" / "run.gif"),
+        Image.open(tmp_path / "again" / "run.gif"),
+    )
+    assert gif_a.n_frames == gif_b.n_frames > 10
+    lines = (tmp_path / "run" / LOG_NAME).read_text().splitlines()
+    moved = []
+    for line in lines:
+        r = json.loads(line)
+        if r.get("type") == "step":
+            r["robots"] = [[x + 0.2, y, th] for x, y, th in r["robots"]]
+        moved.append(json.dumps(r))
+    (tmp_path / "moved").mkdir()
+    (tmp_path / "moved" / LOG_NAME).write_text("\n".join(moved) + "\n")
+    assert main(["replay", str(tmp_path / "moved")]) == 0
+    a = np.asarray(Image.open(tmp_path / "run" / "snapshots.png"))
+    c = np.asarray(Image.open(tmp_path / "moved" / "snapshots.png"))
+    assert a.shape == c.shape and np.mean(np.any(a != c, axis=-1)) > 0.002
+
+
+def test_replay_refuses_a_malformed_log_with_exit_2(fig8b_mission, tmp_path, capsys):
+    _, out, _ = fig8b_mission
+    lines = (out / LOG_NAME).read_text().splitlines()
+    r = json.loads(lines[3])
+    r["robots"] = None
+    (tmp_path / LOG_NAME).write_text("\n".join(lines[:3] + [json.dumps(r)] + lines[4:]) + "\n")
+    assert main(["replay", str(tmp_path / LOG_NAME)]) == 2
+    err = capsys.readouterr().err
+    assert "line 4: robots must be 2 rows" in err and "Traceback" not in err
+    (tmp_path / "bin.jsonl").write_bytes(b"\xff\xfe" + bytes(range(256)))
+    assert main(["replay", str(tmp_path / "bin.jsonl")]) == 2
+    assert "not UTF-8" in capsys.readouterr().err
 
 
 def test_a_killed_run_leaves_a_readable_log(fig8b_mission, tmp_path):

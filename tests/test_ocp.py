@@ -237,7 +237,12 @@ def test_warm_start_guess_is_the_shifted_solution(env_problems, env_solutions):
 
 
 @pytest.mark.parametrize("solver", ["fatrop", "sqp"])
-def test_apf_baseline_solves_and_repels(solver):
+def test_apf_baseline_pushes_the_plan_away_from_the_obstacle(solver):
+    """A box 8 cm ahead of robot 1: with the APF term the plan keeps about its range
+    rho_0 = 5 cm from it (measured 4.89 cm); with the term's weight zeroed it drives
+    through it. The term, not the rest of the problem, keeps the clearance."""
+    from tubeherd.model.geometry import polygon_distance
+
     P = EnvelopingProblem(
         CTRL.model_copy(update={"avoidance": "apf"}),
         ROBOTS,
@@ -248,17 +253,33 @@ def test_apf_baseline_solves_and_repels(solver):
         jit=False,
     )
     robots, q, J, p_t, r_t = paper_start()
-    pts = np.vstack([robots[0, :2], q, robots[1, :2]])
-    closest = pts + np.array([0.06, 0.0])  # an obstacle 6 cm to the right of every point
+    box = Rect(0.46, 0.33, 0.54, 0.38).corners()
+    feedback = P.avoidance.feedback(np.vstack([robots[0, :2], q, robots[1, :2]]), [box])
+    assert len(feedback) == 1
     a_theta = steer_weight(robots, q, J, p_t)
-    res = P.solve(
-        robots, q, J, p_t, r_t, obstacles=[closest], alpha_theta=a_theta, steer_active=True
-    )
-    assert res.success, res.status
-    check_common_constraints(res, P)
-    assert res.costs["F_o"] >= 0.0
-    # inside rho_0 = d_min only if a point moved toward its closest point: the penalty is tiny
-    assert res.costs["weighted_F_o"] < 1.0
+
+    def clearance(weights):
+        res = P.solve(
+            robots,
+            q,
+            J,
+            p_t,
+            r_t,
+            feedback,
+            alpha_theta=a_theta,
+            steer_active=True,
+            weights=weights,
+        )
+        assert res.success, res.status
+        check_common_constraints(res, P)
+        pts = np.concatenate([res.robots[:, :, :2].reshape(-1, 2), res.markers.reshape(-1, 2)])
+        return min(polygon_distance(p[None], box) for p in pts), res.costs["F_o"]
+
+    with_term, F_o = clearance(None)
+    without, F_o_off = clearance({"alpha_o": 0.0})
+    assert with_term > 0.045 and without < 0.005, (with_term, without)
+    assert with_term - without > 0.04
+    assert F_o > 0  # the plan ends within rho_0 of a closest point: the term is active
 
 
 @pytest.mark.parametrize("solver", SOLVERS)

@@ -80,12 +80,19 @@ def test_markers_are_ordered_and_evenly_spaced_along_the_tube(demo_run):
     sc, observations, truths = demo_run
     for obs, tr in zip(observations[::10], truths[::10], strict=True):
         nodes = tr.tube_nodes
-        s = np.r_[0, np.cumsum(np.linalg.norm(np.diff(nodes, axis=0), axis=1))]
-        # arc length of each marker along the node polyline
-        arc = [s[np.argmin(np.linalg.norm(nodes - q, axis=1))] for q in obs.markers]
+        seg = np.diff(nodes, axis=0)
+        length = np.linalg.norm(seg, axis=1)
+        s = np.r_[0, np.cumsum(length)]
+        arc = []
+        for q in obs.markers:  # the marker's foot on the node polyline and its arc length
+            t = np.clip(np.einsum("ij,ij->i", q - nodes[:-1], seg) / length**2, 0, 1)
+            feet = nodes[:-1] + t[:, None] * seg
+            i = int(np.argmin(np.linalg.norm(feet - q, axis=1)))
+            assert np.linalg.norm(feet[i] - q) < 1e-9  # on the tube
+            arc.append(s[i] + t[i] * length[i])
         assert np.all(np.diff(arc) > 0)  # robot 1 -> robot 2
         expected = s[-1] * np.arange(1, sc.tube.markers + 1) / (sc.tube.markers + 1)
-        assert np.allclose(arc, expected, atol=sc.tube.length / sc.tube.segments)
+        np.testing.assert_allclose(arc, expected, atol=1e-9)
 
 
 def _world(base, **changes):

@@ -1,0 +1,149 @@
+"""The fallback chain of the MPC controllers, branch by branch, on crafted solver outcomes:
+each branch gives the command it must, and is counted once.
+
+The problem's ``solve`` is replaced by a script of results (real ``MPCResult`` objects);
+what is under test is the chain's logic: suboptimal, plan, retry, stop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tubeherd.control import EnvelopingController, MPCResult, TransportController
+from tubeherd.core import Observation
+from tubeherd.scenario import parse_scenario
+
+N = 30
+N_S = 4
+
+
+def _result(u0: float, success: bool, violation: float = 0.0, objective: float = 1.0) -> MPCResult:
+    """A plan whose input k is [u0 + k, 0, u0 + k, 0] / 1000, so every input is told apart."""
+    inputs = np.zeros((N, 4))
+    inputs[:, 0] = inputs[:, 2] = (u0 + np.arange(N)) / 1000.0
+    return MPCResult(
+        inputs=inputs,
+        robots=np.zeros((N + 1, 2, 3)),
+        markers=np.zeros((N + 1, 3, 2)),
+        p_t=None,
+        states=np.zeros((N + 1, 12)),
+        costs={},
+        success=success,
+        status="ok" if success else "iteration limit",
+        iterations=10,
+        solve_time=0.01,
+        objective=objective,
+        constraint_violation=violation,
+    )
+
+
+class Script:
+    """Stands in for problem.solve: returns the scripted results, records the calls."""
+
+    def __init__(self, *results: MPCResult):
+        self.results, self.calls = list(results), []
+
+    def __call__(self, *args, **kwargs):
+        self.calls.append(kwargs)
+        return self.results.pop(0)
+
+
+@pytest.fixture
+def ctrl(base):
+    c = EnvelopingController(parse_scenario(base))
+    return c
+
+
+def _obs(c) -> Observation:
+    sc = c.scenario
+    robots = np.array(sc.robots.initial, dtype=float)
+    q = np.array([[0.75, 0.17], [0.70, 0.16], [0.65, 0.17]])
+    sq = np.array([[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]) + [0.7, 0.45]
+    return Observation(0.0, robots, q, (sq,), (), sc.receptacle.rect, sc.arena.rect)
+
+
+def _steps(c, script, n):
+    c.problem.solve = script
+    return [np.asarray(c.step(_obs(c))) for _ in range(n)]
+
+
+def test_a_converged_plan_is_applied_one_input_per_period_for_N_s_periods(ctrl):
+    script = Script(_result(0, True), _result(100, True))
+    u = _steps(ctrl, script, N_S + 1)
+    np.testing.assert_allclose([x[0] for x in u], [0.000, 0.001, 0.002, 0.003, 0.100])
+    assert len(script.calls) == 2 and ctrl.stats.failures == 0
+
+
+def test_suboptimal_a_feasible_early_stop_is_used_as_it_is(ctrl):
+    u = _steps(ctrl, Script(_result(7, False, violation=1e-7)), 1)
+    np.testing.assert_allclose(u[0], [0.007, 0.0, 0.007, 0.0])
+    assert ctrl.last.fallback == "suboptimal"
+    s = ctrl.stats
+    assert (s.failures, s.suboptimal, s.retries, s.plan_fallbacks, s.safe_stops) == (1, 1, 0, 0, 0)
+
+
+def test_an_infeasible_early_stop_is_not_used(ctrl):
+    """A violation of 1e-3 (well above the 1e-6 threshold) is neither suboptimal nor kept."""
+    script = Script(_result(7, False, violation=1e-3), _result(50, True))
+    u = _steps(ctrl, script, 1)
+    assert ctrl.last.fallback == "retry" and ctrl.stats.suboptimal == 0
+    np.testing.assert_allclose(u[0], [0.050, 0.0, 0.050, 0.0])
+
+
+def test_plan_the_previous_plan_covers_failures_for_at_most_2_N_s_periods(ctrl):
+    bad = [_result(900, False, violation=1.0) for _ in range(N_S + 1)]
+    script = Script(_result(0, True), *bad, _result(500, False, violation=1.0))
+    u = _steps(ctrl, script, 2 * N_S + 1)
+    # periods 0-3: the plan; 4-7: its inputs 4-7 while each re-solve fails ("plan")
+    np.testing.assert_allclose([x[0] for x in u[: 2 * N_S]], np.arange(2 * N_S) / 1000.0)
+    assert ctrl.stats.plan_fallbacks == N_S
+    # period 8: the plan is 2 N_s old: no more of it; the retry fails too: a stop
+    np.testing.assert_allclose(u[2 * N_S], 0.0)
+    assert ctrl.last.fallback == "stop" and ctrl.stats.safe_stops == 1
+
+
+def test_retry_drops_the_task_terms_and_keeps_the_safety_terms(ctrl):
+    s = ctrl.settings
+    script = Script(_result(0, False, violation=1.0), _result(30, True))
+    u = _steps(ctrl, script, 1)
+    first, retry = script.calls
+    assert first["weights"] is None and first["steer_active"] in (True, False)
+    assert retry["weights"] == {
+        "alpha_u": s.alpha_u,
+        "alpha_d": 0.0,
+        "alpha_t": s.alpha_t,
+        "alpha_o": s.alpha_o,
+    }
+    assert retry["alpha_theta"] == 0.0 and retry["steer_active"] is False
+    np.testing.assert_allclose(u[0], [0.030, 0.0, 0.030, 0.0])
+    st = ctrl.stats
+    assert (st.failures, st.retries, st.retries_ok, st.n_solves) == (1, 1, 1, 2)
+    assert [a.success for a in ctrl.last.attempts] == [False, True]  # both calls logged
+
+
+def test_stop_when_the_retry_fails_too_the_robots_stop_and_the_plan_is_dropped(ctrl):
+    script = Script(
+        _result(0, False, violation=1.0),
+        _result(0, False, violation=1.0),
+        _result(40, True),
+    )
+    (u,) = _steps(ctrl, script, 1)
+    np.testing.assert_array_equal(u, np.zeros(4))
+    assert ctrl.last.fallback == "stop" and ctrl._plan is None
+    # no plan left: the next period solves again (and applies the new plan)
+    (u,) = _steps(ctrl, script, 1)
+    np.testing.assert_allclose(u, [0.040, 0.0, 0.040, 0.0])
+
+
+def test_transport_retry_drops_the_distance_term(base):
+    c = TransportController(parse_scenario(base))
+    s = c.settings
+    script = Script(_result(0, False, violation=1.0), _result(30, True))
+    c.problem.solve = script
+    c.step(_obs(c))
+    assert script.calls[1]["weights"] == {
+        "alpha_u": s.alpha_u,
+        "alpha_d": 0.0,
+        "alpha_o": s.alpha_o,
+    }
