@@ -283,6 +283,63 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_generate(args: argparse.Namespace) -> int:
+    """Draw a suite's scenes into a folder: one scenario file each and generation.json."""
+    from tubeherd.sweep import generate, load_suite, write_scenes
+
+    suite = load_suite(args.suite)
+    out = _out_dir(args.out)
+    gen = generate(suite)
+    paths = write_scenes(gen, out)
+    for cls, row in gen.summary().items():
+        reasons = ", ".join(f"{n} {r}" for r, n in row["rejected_by_reason"].items()) or "none"
+        print(f"{cls}: {row['scenes']} scenes, {row['rejected']} drawn scenes rejected ({reasons})")
+    print(f"wrote {len(paths)} scenarios and {out / 'generation.json'}")
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run a suite's scenes x variants x seeds; write results.jsonl, report.md, results.json."""
+    from tubeherd.sweep import plan_sweep, run_sweep
+    from tubeherd.sweep.report import write_report
+
+    out = _out_dir(args.out)
+    existed = out.exists()
+    try:
+        plan = plan_sweep(args.suite, out, args.variant or (), args.seeds, args.stages)
+    except Exception:
+        if not existed:
+            import shutil
+
+            shutil.rmtree(out, ignore_errors=True)  # nothing half-written
+        raise
+    n = len(plan.specs)
+    if not args.quiet:
+        print(
+            f"sweep {plan.suite['name']}: {len(plan.scenes)} scenes x {len(plan.variants)} "
+            f"variant(s) x {args.seeds} seed(s) = {n} runs, {args.jobs} job(s), {args.backend}"
+        )
+
+    def progress(done: int, total: int, line: dict) -> None:
+        if not args.quiet:
+            print(f"  [{done:4d}/{total}] {line['run_id']}: {line['cause']}", flush=True)
+
+    lines = run_sweep(plan, args.jobs, args.backend, args.address, progress)
+    d = write_report(
+        out, lines, {x.run_id: x.out for x in plan.specs}, f"Sweep of suite {plan.suite['name']}"
+    )
+    if not args.quiet:
+        for v, r in d["overall"].items():
+            lo, hi = r["wilson95"]
+            print(
+                f"{v}: delivered {r['delivered']}/{r['runs']} ({100 * r['rate']:.0f} %, "
+                f"95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)"
+            )
+        for name in ("results.jsonl", "results.json", "report.md"):
+            print(f"wrote {out / name}")
+    return 0
+
+
 def cmd_schema(args: argparse.Namespace) -> int:
     """Print the JSON Schema of a scenario file."""
     if args.markdown:
@@ -310,6 +367,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from tubeherd.avoidance import AVOIDANCE
+    from tubeherd.bench import TARGETS as BENCH_TARGETS
     from tubeherd.control.mpc.backends import BACKENDS
 
     p = argparse.ArgumentParser(
@@ -388,6 +446,30 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.set_defaults(func=cmd_reproduce)
 
+    q = sub.add_parser("generate", help="draw a suite's scenes into a folder of scenarios")
+    q.add_argument("suite", metavar="SUITE", help="a suite file, or a shipped suite's name")
+    q.add_argument("--out", required=True)
+    q.set_defaults(func=cmd_generate)
+
+    q = sub.add_parser(
+        "sweep", help="run a suite: scenes x variants x seeds; results.jsonl, report.md"
+    )
+    q.add_argument("suite", metavar="SUITE", help="a suite file, or a shipped suite's name")
+    q.add_argument(
+        "--variant",
+        action="append",
+        metavar="NAME:key=value,...",
+        help="a variant of every scene (repeatable), or a fault profile's NAME",
+    )
+    q.add_argument("--seeds", type=int, default=1, help="seeds per scene and variant")
+    q.add_argument("--jobs", type=int, default=max(1, min(2, os.cpu_count() or 1)))
+    q.add_argument("--backend", choices=["local", "ray"], default="local")
+    q.add_argument("--address", help="ray: the cluster's address (default: start a local Ray)")
+    q.add_argument("--stages", metavar="MODULE:FUNCTION", help="a stage table of your own")
+    q.add_argument("--out", required=True)
+    q.add_argument("--quiet", action="store_true")
+    q.set_defaults(func=cmd_sweep)
+
     q = sub.add_parser("schema", help="print the JSON Schema of scenario files")
     q.add_argument(
         "--markdown", action="store_true", help="print the scenario reference as Markdown"
@@ -395,7 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_schema)
 
     q = sub.add_parser("bench", help="benchmarks that print figures")
-    q.add_argument("target", choices=["world", "estimation", "solver"])
+    q.add_argument("target", choices=list(BENCH_TARGETS))
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--runs", type=int, default=5)
     q.add_argument("--seconds", type=float, default=15.0, help="simulated seconds a run")
@@ -410,6 +492,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--problems", type=int, help="solver: replay only the first N recorded problems")
     q.add_argument(
         "--no-scaling", action="store_true", help="solver: skip the scaling table and the floor"
+    )
+    q.add_argument(
+        "--results", help="sweep: a standard sweep's results.jsonl, to project onto 64 cores"
     )
     q.set_defaults(func=cmd_bench)
     return p

@@ -583,7 +583,7 @@ def _summary(
             "retries_ok": stats.retries_ok,
             "plan_fallbacks": stats.plan_fallbacks,
             "safe_stops": stats.safe_stops,
-            "iteration_limit": sum("iter" in s.lower() for s in stats.statuses),
+            "iteration_limit": sum(i >= sc.controller.max_iter for i in stats.iterations),
         },
         "prediction_error": {
             "tube_sum_m_p50": _percentile(tally.tube_err, 50),

@@ -11,6 +11,8 @@ the tube's open side, so the tube bulges to the *left* of the direction chi_1 ->
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.optimize import brentq, minimize_scalar
@@ -264,6 +266,7 @@ def arc_tube_markers(
     return center + radius * (np.cos(beta)[:, None] * bulge + np.sin(beta)[:, None] * u)
 
 
+@functools.lru_cache(maxsize=256)
 def max_object_radius(
     tube_length: float, m: int, r_e: float, d_min: float, d_max: float, n_grid: int = 201
 ) -> tuple[float, float]:

@@ -2,7 +2,12 @@
 checks, loading with ``--set`` overrides, and the scenarios shipped with tubeherd."""
 
 from tubeherd.errors import ScenarioError
-from tubeherd.scenario.checks import check_geometry, object_polygon, obstacle_pieces
+from tubeherd.scenario.checks import (
+    check_geometry,
+    object_polygon,
+    obstacle_pieces,
+    start_observation,
+)
 from tubeherd.scenario.loading import (
     apply_overrides,
     load_scenario,
@@ -57,4 +62,5 @@ __all__ = [
     "parse_scenario",
     "read_yaml",
     "resolve_scenario",
+    "start_observation",
 ]

@@ -8,6 +8,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
+from tubeherd.core import Observation
 from tubeherd.model.geometry import (
     convex_decomposition,
     minimum_enclosing_circle,
@@ -24,7 +25,7 @@ from tubeherd.scenario.schema import (
     Scenario,
 )
 
-__all__ = ["check_geometry", "object_polygon", "obstacle_pieces"]
+__all__ = ["check_geometry", "object_polygon", "obstacle_pieces", "start_observation"]
 
 
 def obstacle_pieces(ob: BoxObstacle | CubesObstacle | PolylineObstacle) -> list[np.ndarray]:
@@ -64,6 +65,22 @@ def object_polygon(obj: ObjectSpec) -> np.ndarray:
         verts = verts[::-1]
     c, s = math.cos(th), math.sin(th)
     return verts @ np.array([[c, s], [-s, c]]) + np.array([x, y])
+
+
+def start_observation(sc: Scenario) -> Observation:
+    """The scene at its start as an ideal camera would see it, from the scenario alone
+    (no simulation): the robots' initial poses, the tube as its starting arc, the
+    objects' outlines and the obstacle pieces."""
+    chi = np.array([p[:2] for p in sc.robots.initial])
+    return Observation(
+        t=0.0,
+        robots=np.array(sc.robots.initial, dtype=float),
+        markers=arc_tube_markers(chi[0], chi[1], sc.tube.length, sc.tube.markers),
+        objects=tuple(object_polygon(o) for o in sc.objects),
+        obstacles=tuple(p for ob in sc.obstacles for p in obstacle_pieces(ob)),
+        receptacle=sc.receptacle.rect,
+        arena=sc.arena.rect,
+    )
 
 
 def check_geometry(sc: Scenario) -> list[str]:
@@ -167,6 +184,10 @@ def check_geometry(sc: Scenario) -> list[str]:
                 "-> robot 2, leaves the arena: move the robots away from the wall behind them"
             )
     names = list(bodies)
+    boxes = {
+        k: (np.min([p.min(axis=0) for p in v], axis=0), np.max([p.max(axis=0) for p in v], axis=0))
+        for k, v in bodies.items()
+    }
     for a_i, a in enumerate(names):
         for b in names[a_i + 1 :]:
             if {a, b} == {"robots.initial[0]", "robots.initial[1]"}:
@@ -175,6 +196,9 @@ def check_geometry(sc: Scenario) -> list[str]:
                 continue  # the tube is attached to the robots
             if a.startswith("obstacles") and b.startswith("obstacles"):
                 continue  # static pieces may touch each other
+            (lo_a, hi_a), (lo_b, hi_b) = boxes[a], boxes[b]
+            if np.any(lo_a > hi_b) or np.any(lo_b > hi_a):
+                continue  # bounding boxes apart: no overlap
             gap = min(polygon_distance(p, s) for p in bodies[a] for s in bodies[b])
             if gap <= 0:
                 problems.append(f"{a} and {b} overlap at the start")

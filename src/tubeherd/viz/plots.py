@@ -1046,3 +1046,37 @@ def animate(
                 trail_line.set_data(*_finite_rows(centres[: k + 1]).T)
             writer.grab_frame()
     return out
+
+
+def thumbnail_grid(
+    observations: Sequence[Observation | Sequence[Observation]],
+    titles: Sequence[str],
+    path: str | Path,
+    *,
+    robot_radius: float,
+    cols: int = 5,
+    width_in: float = 2.6,
+    dpi: float = 100,
+    palette: Palette = _PALETTE,
+) -> Path:
+    """Small top views of many scenes in a grid, one titled panel each (e.g. the
+    failed runs of a sweep). A panel given several observations draws all but the last
+    light (as the snapshots do) and the last dark."""
+    n = max(len(observations), 1)
+    cols = min(cols, n)
+    rows = int(np.ceil(n / cols))
+    fig = Figure(figsize=(cols * width_in, rows * width_in * 0.75), dpi=dpi, facecolor="white")
+    FigureCanvasAgg(fig)
+    for k, (obs, title) in enumerate(zip(observations, titles, strict=True)):
+        ax = fig.add_subplot(rows, cols, k + 1)
+        seq = [obs] if isinstance(obs, Observation) else list(obs)
+        for o in seq[:-1]:
+            draw_observation(
+                ax, o, robot_radius=robot_radius, label=False, style="ghost", palette=palette
+            )
+        draw_observation(ax, seq[-1], robot_radius=robot_radius, label=False, palette=palette)
+        ax.set_title(title, fontsize=7)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.tight_layout()
+    return _save(fig, path, dpi)
