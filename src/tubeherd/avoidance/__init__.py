@@ -11,6 +11,7 @@ from __future__ import annotations
 from tubeherd.avoidance.apf import APF
 from tubeherd.avoidance.base import AvoidanceMethod, nearby_obstacles
 from tubeherd.avoidance.maxmargin import Hyperplane, MaxMargin, max_margin_hyperplane
+from tubeherd.avoidance.separating import Separating
 
 __all__ = [
     "AVOIDANCE",
@@ -18,6 +19,7 @@ __all__ = [
     "AvoidanceMethod",
     "Hyperplane",
     "MaxMargin",
+    "Separating",
     "make_avoidance",
     "max_margin_hyperplane",
     "nearby_obstacles",
@@ -47,5 +49,5 @@ def make_avoidance(name: str, **kwargs: object) -> AvoidanceMethod:
     return cls(**kwargs)
 
 
-for _cls in (MaxMargin, APF):
+for _cls in (MaxMargin, APF, Separating):
     register_avoidance(_cls)

@@ -113,7 +113,7 @@ class APF(AvoidanceMethod):
             for k in range(self.slots)
         ]
 
-    def residuals(self, points: Sequence[ca.SX]) -> list[ca.SX]:
+    def residuals(self, points: Sequence[ca.SX], z: ca.SX | None = None) -> list[ca.SX]:
         return [
             active * r_apf(h, o[2 * i : 2 * i + 2], self.eta, self.rho0)
             for o, active in self._slots

@@ -52,9 +52,14 @@ class AvoidanceMethod(ABC):
     def declare(self, param: Callable[[str, int], ca.SX]) -> None:
         """Declare the method's parameters with ``param(name, size)`` (once, at build)."""
 
+    #: Decision variables of the method per stage (0: it has only parameters).
+    n_variables: int = 0
+
     @abstractmethod
-    def residuals(self, points: Sequence[ca.SX]) -> list[ca.SX]:
-        """The residuals at one stage's system points h_i; their squares sum to F_o."""
+    def residuals(self, points: Sequence[ca.SX], z: ca.SX | None = None) -> list[ca.SX]:
+        """The residuals at one stage's system points h_i; their squares sum to F_o. ``z``
+        is the stage's decision variables (None at the last stage, and for a method
+        without any)."""
 
     @abstractmethod
     def feedback(self, points: np.ndarray, obstacles: Sequence[np.ndarray]) -> list[Any]:
@@ -64,6 +69,18 @@ class AvoidanceMethod(ABC):
     @abstractmethod
     def values(self, feedback: Sequence[Any]) -> dict[str, np.ndarray]:
         """The parameter values of a solve for ``feedback`` (unused slots switched off)."""
+
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the decision variables of a stage."""
+        return np.zeros(self.n_variables), np.zeros(self.n_variables)
+
+    def constraints(self, z: ca.SX) -> list[tuple[Any, Any, Any]]:
+        """Constraints ``(g, lo, hi)`` on a stage's decision variables (none by default)."""
+        return []
+
+    def initial(self, feedback: Sequence[Any]) -> np.ndarray:
+        """The decision variables' starting values for a solve with ``feedback``."""
+        return np.zeros(self.n_variables)
 
     def in_range(self, points: np.ndarray, obstacles: Sequence[np.ndarray]) -> list[int]:
         """Indices of the obstacles within ``obstacle_range`` of the system points."""

@@ -412,7 +412,7 @@ class MaxMargin(AvoidanceMethod):
             for k in range(self.slots)
         ]
 
-    def residuals(self, points: Sequence[ca.SX]) -> list[ca.SX]:
+    def residuals(self, points: Sequence[ca.SX], z: ca.SX | None = None) -> list[ca.SX]:
         """Eq. (19)/(24): one residual per slot and point, active r_h(d(h_i)) (active 0 or
         1, so its square is active F_h)."""
         return [

@@ -118,6 +118,9 @@ class MPCResult:
     functions_time : float or None
         Of ``solve_time``, the time spent evaluating the NLP's functions (interior-point
         back ends only), s.
+    variables : (N, n_z) or None
+        The avoidance method's decision variables of each stage (the separating
+        hyperplanes of :class:`~tubeherd.avoidance.separating.Separating`), if it has any.
     """
 
     inputs: np.ndarray
@@ -133,6 +136,11 @@ class MPCResult:
     objective: float
     constraint_violation: float
     functions_time: float | None = None
+    variables: np.ndarray | None = None
+
+
+#: Commands per stage: [v1, w1, v2, w2].
+N_COMMANDS = 4
 
 
 class ShootingProblem:
@@ -163,7 +171,13 @@ class ShootingProblem:
         Extra options of the solver plugin.
     """
 
-    n_u = 4
+    #: Decision variables per stage beyond the commands (an avoidance method's).
+    n_z = 0
+
+    @property
+    def n_u(self) -> int:
+        """The stage's input vector: the commands, then the avoidance's variables."""
+        return N_COMMANDS + self.n_z
 
     def __init__(
         self,
@@ -267,9 +281,14 @@ class ShootingProblem:
 
     # -- what a stage gives --------------------------------------------------------
 
-    def state_terms(self, x: ca.SX) -> list[Term]:
-        """The state terms at a predicted state x_k, k = 1..N."""
+    def state_terms(self, x: ca.SX, z: ca.SX | None = None) -> list[Term]:
+        """The state terms at a predicted state x_k, k = 1..N; ``z`` is the stage's
+        avoidance variables (None at stage N, and without any)."""
         raise NotImplementedError
+
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the avoidance variables of a stage."""
+        return np.zeros(0), np.zeros(0)
 
     def input_constraints(self, x: ca.SX, u: ca.SX) -> list[Constraint]:
         """Path constraints of (x_k, u_k), k = 0..N-1 (none by default)."""
@@ -304,7 +323,9 @@ class ShootingProblem:
         lo_c, hi_c = self.carried_bounds()
         self._lbx_state = np.concatenate([lo_r, lo_c])
         self._ubx_state = np.concatenate([hi_r, hi_c])
+        z_lo, z_hi = self.variable_bounds()
         u_lim = self.robots.limits.bounds
+        u_lo, u_hi = np.concatenate([-u_lim, z_lo]), np.concatenate([u_lim, z_hi])
         w_list: list[ca.SX] = []
         lbx: list[np.ndarray] = []
         ubx: list[np.ndarray] = []
@@ -314,8 +335,8 @@ class ShootingProblem:
             ubx.append(np.full(nx, np.inf) if k == 0 else self._ubx_state)
             if k < N:
                 w_list.append(U[k])  # (7b) / (22b) as simple bounds
-                lbx.append(-u_lim)
-                ubx.append(u_lim)
+                lbx.append(u_lo)
+                ubx.append(u_hi)
 
         g: list[ca.SX] = []
         lbg: list[float] = []
@@ -348,7 +369,7 @@ class ShootingProblem:
                     add(expr, lo, hi)
             terms = [self.input_term(U[k])] if k < N else []
             if k >= 1:
-                terms += self.state_terms(X[k])
+                terms += self.state_terms(X[k], U[k][N_COMMANDS:] if k < N and self.n_z else None)
             for t in terms:
                 value = ca.sumsqr(t.residual) - t.offset
                 raw[t.name] = raw[t.name] + value
@@ -377,8 +398,8 @@ class ShootingProblem:
         self.backend.build(self)
 
     def input_term(self, u: ca.SX) -> Term:
-        """The input term (8), alpha_u u^T Q_u u."""
-        return Term("F_u", self._weights_sym["F_u"], residual_input(u, self._Q_u))
+        """The input term (8), alpha_u u^T Q_u u (of the commands)."""
+        return Term("F_u", self._weights_sym["F_u"], residual_input(u[:N_COMMANDS], self._Q_u))
 
     # -- pieces for the back ends ----------------------------------------------------
 
@@ -429,6 +450,11 @@ class ShootingProblem:
         (mapped over N + 1) x6 -> the full state, ``bounded`` (the indices of bounded
         state entries) and the constant bounds ``lo``, ``hi`` of the other constraints.
         """
+        if self.n_z:
+            raise ValueError(
+                "this avoidance method has decision variables of its own: solve it with "
+                "fatrop or ipopt (controller.solver), not the condensed SQP"
+            )
         P, J, L = self._P, self._J, self.layout
         x_init = self._x_init_sym
 
@@ -461,24 +487,36 @@ class ShootingProblem:
 
     # -- solving ---------------------------------------------------------------------
 
-    def guess(self, x_init: np.ndarray, warm: MPCResult | None, shift: int | None) -> np.ndarray:
+    def guess(
+        self,
+        x_init: np.ndarray,
+        warm: MPCResult | None,
+        shift: int | None,
+        z0: np.ndarray | None = None,
+    ) -> np.ndarray:
         """The initial guess: the warm start shifted by ``shift`` (default N_s), the last
         state repeated and zero inputs where nothing is predicted (section IV-A); x_init
-        and zero inputs without one."""
-        N, nx, nu = self.N, self.nx, self.n_u
+        and zero inputs without one. The avoidance variables start at ``z0`` (from the
+        feedback) at every stage."""
+        N, nx, nz = self.N, self.nx, self.n_z
+        zs = np.tile(np.zeros(nz) if z0 is None else np.asarray(z0, float), (N, 1))
         if warm is None:
-            return self.interleave(np.tile(x_init, (N + 1, 1)), np.zeros((N, nu)))
+            cmds = np.zeros((N, N_COMMANDS))
+            return self.interleave(np.tile(x_init, (N + 1, 1)), np.hstack([cmds, zs]))
         s = self.controller.control_steps if shift is None else int(shift)
         if not 0 <= s <= N:
             raise ValueError(f"shift must lie in [0, {N}], got {s}")
         prev_x = np.asarray(warm.states, dtype=float).reshape(N + 1, nx)
-        prev_u = np.asarray(warm.inputs, dtype=float).reshape(N, nu)
+        prev_u = np.asarray(warm.inputs, dtype=float).reshape(N, N_COMMANDS)
         if not (np.all(np.isfinite(prev_x)) and np.all(np.isfinite(prev_u))):
-            return self.guess(x_init, None, None)
+            return self.guess(x_init, None, None, z0)
         states = np.vstack([prev_x[s:], np.repeat(prev_x[-1:], s, axis=0)])
-        inputs = np.vstack([prev_u[s:], np.zeros((s, nu))])
+        cmds = np.vstack([prev_u[s:], np.zeros((s, N_COMMANDS))])
         states[0] = x_init
-        return self.interleave(states, inputs)
+        prev_z = warm.variables
+        if nz and prev_z is not None and prev_z.shape == (N, nz) and np.all(np.isfinite(prev_z)):
+            zs[: N - s] = prev_z[s:]  # the plan's own variables, shifted; z0 for the rest
+        return self.interleave(states, np.hstack([cmds, zs]))
 
     def interleave(self, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """The decision vector [x_0, u_0, ..., x_N] of (N + 1, nx) states and (N, nu) inputs."""
@@ -518,17 +556,19 @@ class ShootingProblem:
         lbx: np.ndarray | None = None,
         ubx: np.ndarray | None = None,
         finish: Callable[[np.ndarray], dict[str, Any]] | None = None,
+        z0: np.ndarray | None = None,
     ) -> MPCResult:
         """Solve from the warm start with the parameter vector ``pvec``; never raises on a
         solver failure (``success`` is then False). ``finish(states)`` gives the
         stage's own fields of the result (``markers`` or ``p_t``)."""
         lbx = self._lbx if lbx is None else lbx
         ubx = self._ubx if ubx is None else ubx
-        w0 = self.guess(x_init, warm, shift)
+        w0 = self.guess(x_init, warm, shift, z0)
         out = self.backend.solve(pvec, w0, lbx, ubx, warm is not None)
         states, inputs = self.split(out.w)
         return MPCResult(
-            inputs=inputs,
+            inputs=inputs[:, :N_COMMANDS].copy(),
+            variables=inputs[:, N_COMMANDS:].copy() if self.n_z else None,
             robots=states[:, self.layout.robots].reshape(self.N + 1, 2, 3),
             states=states,
             costs=self._costs(out.w, pvec),
