@@ -463,6 +463,9 @@ def _log_step(log: RunLog | None, obs, stage, u, rec, truth, pe_tube, pe_obj) ->
                     "n_obstacles",
                     "predicted",
                     "excitation",
+                    "phase",
+                    "target",
+                    "note",
                 )
                 if hasattr(rec, k)
             }

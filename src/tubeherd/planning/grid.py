@@ -144,6 +144,65 @@ class ClearanceMap:
 
     # ------------------------------------------------------------------ routes
 
+    def _graph(self, radius: float, prefer: float):
+        """The 8-connected graph of the free cells (cached per radius and preference)."""
+        key = (round(radius, 6), round(prefer, 6))
+        cache = self.__dict__.setdefault("_graphs", {})
+        if key in cache:
+            return cache[key]
+        free = self.free(radius)
+        idx = -np.ones((self.nx, self.ny), dtype=np.int64)
+        cells = np.argwhere(free)
+        idx[cells[:, 0], cells[:, 1]] = np.arange(len(cells))
+        rows, cols, w = [], [], []
+        slack = self.clearance - radius + self.resolution
+        for di, dj in _NEIGHBOURS:
+            ni, nj = cells[:, 0] + di, cells[:, 1] + dj
+            ok = (ni >= 0) & (ni < self.nx) & (nj >= 0) & (nj < self.ny)
+            ok[ok] &= free[ni[ok], nj[ok]]
+            src, dst = idx[cells[ok, 0], cells[ok, 1]], idx[ni[ok], nj[ok]]
+            step = self.resolution * np.hypot(di, dj)
+            sl = 0.5 * (slack[cells[ok, 0], cells[ok, 1]] + slack[ni[ok], nj[ok]])
+            rows.append(src)
+            cols.append(dst)
+            w.append(step * (1.0 + prefer / sl))
+        graph = sparse.csr_matrix(
+            (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(len(cells), len(cells)),
+        )
+        cache[key] = (graph, idx, cells)
+        return cache[key]
+
+    def tree(self, a: np.ndarray, radius: float, within: float = 0.0, prefer: float = 0.05):
+        """Shortest paths of the footprint from ``a`` to every cell: ``(cost, to)`` where
+        ``cost`` (nx, ny) holds the path cost to each cell (inf: unreachable) and
+        ``to(b)`` gives the :class:`Route` to a point (None if unreachable); one Dijkstra."""
+        ca = self.nearest_free(a, radius, within)
+        if ca is None:
+            return None
+        graph, idx, cells = self._graph(radius, prefer)
+        start = int(idx[ca])
+        dist, pred = csgraph.dijkstra(graph, indices=start, return_predecessors=True)
+        cost = np.full((self.nx, self.ny), np.inf)
+        cost[cells[:, 0], cells[:, 1]] = dist
+
+        def to(b: np.ndarray, within_b: float = within) -> Route | None:
+            cb = self.nearest_free(b, radius, within_b)
+            if cb is None or not np.isfinite(cost[cb]):
+                return None
+            goal = int(idx[cb])
+            path = [goal]
+            while path[-1] != start:
+                path.append(int(pred[path[-1]]))
+            grid_pts = np.array([self.point(*cells[k]) for k in path[::-1]])
+            min_clear = float(min(self.clearance[tuple(cells[k])] for k in path))
+            pts = np.vstack([a, grid_pts[1:-1], b]) if len(grid_pts) > 2 else np.vstack([a, b])
+            pts = self._shortcut(pts, radius)
+            length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+            return Route(points=pts, length=length, min_clearance=min_clear)
+
+        return cost, to
+
     def route(
         self,
         a: np.ndarray,
@@ -160,42 +219,8 @@ class ClearanceMap:
         it keeps the footprint's clearance). ``a`` and ``b`` are taken as the nearest free
         cells within ``within`` and kept as the route's ends.
         """
-        ca, cb = self.nearest_free(a, radius, within), self.nearest_free(b, radius, within)
-        if ca is None or cb is None:
-            return None
-        free = self.free(radius)
-        idx = -np.ones((self.nx, self.ny), dtype=np.int64)
-        cells = np.argwhere(free)
-        idx[cells[:, 0], cells[:, 1]] = np.arange(len(cells))
-        rows, cols, w = [], [], []
-        slack = self.clearance - radius + self.resolution
-        for di, dj in _NEIGHBOURS:
-            ni, nj = cells[:, 0] + di, cells[:, 1] + dj
-            ok = (ni >= 0) & (ni < self.nx) & (nj >= 0) & (nj < self.ny)
-            ok[ok] &= free[ni[ok], nj[ok]]
-            src, dst = idx[cells[ok, 0], cells[ok, 1]], idx[ni[ok], nj[ok]]
-            step = self.resolution * np.hypot(di, dj)
-            s = 0.5 * (slack[cells[ok, 0], cells[ok, 1]] + slack[ni[ok], nj[ok]])
-            rows.append(src)
-            cols.append(dst)
-            w.append(step * (1.0 + prefer / s))
-        graph = sparse.csr_matrix(
-            (np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(len(cells), len(cells)),
-        )
-        start, goal = int(idx[ca]), int(idx[cb])
-        dist, pred = csgraph.dijkstra(graph, indices=start, return_predecessors=True)
-        if not np.isfinite(dist[goal]):
-            return None
-        path = [goal]
-        while path[-1] != start:
-            path.append(int(pred[path[-1]]))
-        grid_pts = np.array([self.point(*cells[k]) for k in path[::-1]])
-        min_clear = float(min(self.clearance[tuple(cells[k])] for k in path))
-        pts = np.vstack([a, grid_pts[1:-1], b]) if len(grid_pts) > 2 else np.vstack([a, b])
-        pts = self._shortcut(pts, radius)
-        length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
-        return Route(points=pts, length=length, min_clearance=min_clear)
+        t = self.tree(a, radius, within, prefer)
+        return None if t is None else t[1](b)
 
     def segment_clear(self, p: np.ndarray, q: np.ndarray, radius: float) -> bool:
         """Whether the straight segment p-q keeps the footprint's clearance."""

@@ -263,6 +263,9 @@ class TransportSettings(_Model):
     alpha_u: NonNegFloat = Field(1.0, description="weight of the input term (8) in (22a), 1")
     alpha_d: NonNegFloat = Field(10.0, description="weight of the distance term (23), 1")
     alpha_o: NonNegFloat = Field(100.0, description="weight of the obstacle term (24), 1")
+    alpha_w: NonNegFloat = Field(
+        100.0, description="weight of the wall term (the walls as hyperplanes of (24)), 1"
+    )
     Q_u: Weights4 = Field(
         (1.0, 0.1, 1.0, 0.1), description="diagonal of Q_u in (8), [s^2/m^2, s^2, ...]"
     )
@@ -275,6 +278,73 @@ class TransportSettings(_Model):
         description="control periods in a row with the object outside the tube's loop "
         "before the mission goes back to enveloping, count",
     )
+
+
+class GuidanceSettings(_Model):
+    """Route guidance, approach poses and dead-lock escape (tubeherd's addition to the
+    paper's local MPC; ``enabled: false`` gives the paper's straight-to-goal behaviour)."""
+
+    enabled: bool = Field(True, description="guide both stages along global routes, on or off")
+    resolution: Annotated[float, Field(gt=0.005, le=0.1)] = Field(
+        0.02, description="cell size of the clearance map of the routes, m"
+    )
+    footprint_envelop: PositiveFloat = Field(
+        0.12, description="radius of the system's footprint on its way to the object, m"
+    )
+    footprint_transport: PositiveFloat = Field(
+        0.13, description="radius of the transport system's footprint, m"
+    )
+    lookahead: PositiveFloat = Field(
+        0.35, description="the carrot's distance ahead along the route, m"
+    )
+    approach_distance: PositiveFloat = Field(
+        0.2,
+        description="the approach point lies this far beyond the object's circle, on the side "
+        "the open side will come from, m",
+    )
+    approach_margin: NonNegFloat = Field(
+        0.05, description="the object margin of (15) while approaching, m"
+    )
+    approach_tolerance: PositiveFloat = Field(
+        0.06, description="the enveloping starts within this of the approach point, m"
+    )
+    approach_theta: PositiveFloat = Field(
+        0.5, description="and with theta of (5) below this, rad"
+    )
+    directions: Annotated[int, Field(ge=4, le=72)] = Field(
+        16, description="approach directions tried, count"
+    )
+    turn_cost: NonNegFloat = Field(
+        0.15, description="cost of turning the open side to an approach direction, m/rad"
+    )
+    transport_cost: NonNegFloat = Field(
+        0.3,
+        description="cost of an approach direction away from the way to the receptacle, m/rad",
+    )
+    replan_period: PositiveFloat = Field(3.0, description="routes are replanned this often, s")
+    off_route: PositiveFloat = Field(
+        0.15, description="and whenever the system is this far from its route, m"
+    )
+    deadlock_time: PositiveFloat = Field(
+        15.0, description="a dead-lock: no progress along the route for this long, s"
+    )
+    deadlock_progress: PositiveFloat = Field(
+        0.03, description="progress less than this in deadlock_time is none, m"
+    )
+    wall_margin: NonNegFloat = Field(
+        0.05,
+        description="in transport, the robots and the object keep this clearance from the walls "
+        "(a bump as (20) on each wall), m; off within goal_radius of the receptacle's centre",
+    )
+    goal_radius: PositiveFloat = Field(
+        0.35, description="the walls stop repelling within this of the receptacle's centre, m"
+    )
+    escape_time: PositiveFloat = Field(
+        6.0,
+        description="after a dead-lock in transport, the object is first drawn this long toward "
+        "the point of most room within escape_reach, s",
+    )
+    escape_reach: PositiveFloat = Field(0.4, description="see escape_time, m")
 
 
 class EstimatorSettings(_Model):
@@ -347,6 +417,7 @@ class ControllerSettings(_Model):
     envelop: EnvelopingSettings = EnvelopingSettings()
     transport: TransportSettings = TransportSettings()
     estimator: EstimatorSettings = EstimatorSettings()
+    guidance: GuidanceSettings = GuidanceSettings()
 
     @field_validator("solver")
     @classmethod

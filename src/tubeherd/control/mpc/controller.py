@@ -120,6 +120,10 @@ class StepRecord:
         predicted: the controller's prediction of the next observation's markers
             (enveloping, (m, 2)) or object centre (transport, (2,)), or None.
         excitation: the estimator's excitation measure.
+        phase: the stage's phase (``approach``, ``envelop``, ``transport``), for guidance.
+        target: the point the distance term (9) or (23) drew to this period (the
+            carrot of the route, the approach point, p_t or T_z).
+        note: what happened this period beyond the plan (a dead-lock, a replan).
     """
 
     command: np.ndarray
@@ -136,6 +140,9 @@ class StepRecord:
     n_obstacles: int
     predicted: np.ndarray | None
     excitation: float
+    phase: str = ""
+    target: np.ndarray | None = None
+    note: str = ""
 
 
 def tightened(c: ControllerSettings) -> ControllerSettings:

@@ -24,6 +24,8 @@ from tubeherd.control.mpc.controller import (
 )
 from tubeherd.control.mpc.terms import Term
 from tubeherd.control.mpc.transcription import (
+    N_COMMANDS,
+    Constraint,
     MPCResult,
     ShootingProblem,
     StateLayout,
@@ -31,7 +33,8 @@ from tubeherd.control.mpc.transcription import (
 )
 from tubeherd.core import Command, Observation, Rect, Stage
 from tubeherd.model.estimation import marker_prior
-from tubeherd.model.kinematics import relative_orientation, virtual_center
+from tubeherd.model.kinematics import R_R, relative_orientation, virtual_center
+from tubeherd.planning.guidance import Guide, Progress, disc_polygon
 from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
 
 __all__ = ["EnvelopingController", "EnvelopingProblem"]
@@ -108,9 +111,11 @@ class EnvelopingProblem(ShootingProblem):
             d_min=s.safe_margin,
             obstacle_range=controller.obstacle_range,
         )
+        self.n_z = self.avoidance.n_variables
         self.param("x_init", self.nx)
         J = ca.reshape(self.param("J", 2 * m * 4), 2 * m, 4)
         self._p_t = self.param("p_t", 2)
+        self._target = self.param("target", 2)
         self._r_t = self.param("r_t", 1)[0]
         a = {name: self.param(name, 1)[0] for name in ("alpha_u", "alpha_d", "alpha_theta")}
         a.update({name: self.param(name, 1)[0] for name in ("alpha_t", "alpha_o")})
@@ -133,12 +138,16 @@ class EnvelopingProblem(ShootingProblem):
         chi1, chi2, q = x[L.chi(1)], x[L.chi(2)], x[L.rest]
         return chi1, chi2, q, [chi1] + [q[2 * j : 2 * j + 2] for j in range(m)] + [chi2]
 
-    def state_terms(self, x: ca.SX) -> list[Term]:
+    def state_terms(self, x: ca.SX, z: ca.SX | None = None) -> list[Term]:
         s, w, M = self.settings, self._weights_sym, (self.m - 1) // 2
         chi1, chi2, q, pts = self._points(x)
         p_t = self._p_t
         return [
-            Term("F_d", w["F_d"], terms.residual_distance(terms.p_v(chi1, chi2, q), p_t, s.K_d)),
+            Term(
+                "F_d",
+                w["F_d"],
+                terms.residual_distance(terms.p_v(chi1, chi2, q), self._target, s.K_d),
+            ),
             Term(
                 "F_theta",
                 w["F_theta"],
@@ -150,8 +159,15 @@ class EnvelopingProblem(ShootingProblem):
                 w["F_t"],
                 terms.residual_target(chi1, chi2, q, p_t, self._r_t, self.robots.radius, s.k_t),
             ),
-            Term("F_o", w["F_o"], ca.vertcat(*self.avoidance.residuals(pts), ca.SX(0, 1))),
+            Term("F_o", w["F_o"], ca.vertcat(*self.avoidance.residuals(pts, z), ca.SX(0, 1))),
         ]
+
+    def input_constraints(self, x: ca.SX, u: ca.SX) -> list[Constraint]:
+        """The avoidance method's constraints on its variables (none for max-margin)."""
+        return self.avoidance.constraints(u[N_COMMANDS:]) if self.n_z else []
+
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.avoidance.variable_bounds()
 
     def carried_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(7d): the markers inside the arena."""
@@ -171,6 +187,7 @@ class EnvelopingProblem(ShootingProblem):
         weights: dict[str, float] | None = None,
         warm: MPCResult | None = None,
         shift: int | None = None,
+        target: np.ndarray | None = None,
     ) -> MPCResult:
         """Solve problem (7) from the measured state.
 
@@ -201,6 +218,9 @@ class EnvelopingProblem(ShootingProblem):
             A previous result to warm-start from, shifted by ``shift``.
         shift : int, optional
             Steps to shift the warm start (default ``controller.control_steps``).
+        target : (2,), optional
+            The point the distance term (9) draws p_v to (default p_t, the paper's): a
+            carrot of a route, or an approach point.
 
         Returns
         -------
@@ -215,15 +235,17 @@ class EnvelopingProblem(ShootingProblem):
         if J.shape != (2 * m, 4):
             raise ValueError(f"J must be ({2 * m}, 4), got {J.shape}")
         x_init = np.concatenate([robots_state(robots), q.reshape(-1)])
+        obstacles = list(obstacles)
         values = {
             "x_init": x_init,
             "J": J.reshape(-1, order="F"),
             "p_t": np.asarray(p_t, dtype=float).reshape(2),
+            "target": np.asarray(p_t if target is None else target, dtype=float).reshape(2),
             "r_t": float(r_t),
             "alpha_theta": float(alpha_theta),
             "steer_active": 1.0 if steer_active else 0.0,
             **self.weight_values(self.settings, self.weight_names, weights),
-            **self.avoidance.values(list(obstacles)),
+            **self.avoidance.values(obstacles),
         }
         return self.solve_packed(
             self.pack(values),
@@ -231,12 +253,26 @@ class EnvelopingProblem(ShootingProblem):
             warm,
             shift,
             finish=lambda states: {"markers": states[:, self.layout.rest].reshape(N + 1, m, 2)},
+            z0=self.avoidance.initial(obstacles) if self.n_z else None,
         )
 
 
 class EnvelopingController(MPCController):
     """Problem 1 in closed loop (section III-A): drive p_v to p_t and theta to 0 without
-    touching the object, avoiding obstacles."""
+    touching the object, avoiding obstacles.
+
+    With guidance on (``controller.guidance.enabled``), the enveloping has two phases.
+    ``approach``: among ``directions`` approach directions u, the one whose approach point
+    A = p_t - u (r_t + approach_distance) has room for the system, whose enveloped pose
+    (the robots on either side of the object) has room for the robots, and whose
+    (route length to A + turn_cost x the turn of the open side to u + transport_cost x
+    the angle between u and the way to the receptacle) is the least; (9) then draws p_v
+    along a route to A (its carrot), the object kept approach_margin further off by (15)
+    and the steer term on, so that the system arrives with its open side facing the
+    object. ``envelop``: the paper's MPC, p_v drawn to p_t. No progress for
+    ``deadlock_time`` in either phase is a dead-lock: the approach direction is marked
+    bad and another is chosen. With guidance off, the paper's MPC from the start.
+    """
 
     name = Stage.ENVELOP
     outcome = "enveloped"
@@ -248,6 +284,7 @@ class EnvelopingController(MPCController):
         super().__init__(scenario, marker_prior(m))
         self.m = m
         self.settings = scenario.controller.envelop
+        self.guidance = scenario.controller.guidance
         self.problem = EnvelopingProblem(
             tightened(scenario.controller),
             scenario.robots,
@@ -257,6 +294,23 @@ class EnvelopingController(MPCController):
             solver,
             dt=scenario.simulation.control_period,
         )
+        g = self.guidance
+        self.guide = Guide(g.footprint_envelop, g.resolution, g.lookahead)
+        self.progress = Progress(g.deadlock_time, g.deadlock_progress)
+        self.deadlocks: list[dict[str, Any]] = []
+        self._reset_phase()
+
+    def _reset_phase(self) -> None:
+        self.phase = "approach" if self.guidance.enabled else "envelop"
+        self._approach: np.ndarray | None = None  # A
+        self._u: np.ndarray | None = None
+        self._bad: list[np.ndarray] = []  # approach directions that dead-locked
+        self._planned_at = -np.inf
+        self.progress.reset()
+
+    def reset(self) -> None:
+        super().reset()
+        self._reset_phase()
 
     def errors(self, obs: Observation) -> tuple[float, float]:
         """The two targets of Problem 1: ||p_v - p_t|| (3) and theta (5) with r_2 from (10)."""
@@ -274,16 +328,125 @@ class EnvelopingController(MPCController):
         return None
 
     def summary(self) -> dict[str, Any]:
-        """The errors of the last completion test: the final ||p_v - p_t|| and theta."""
+        """The errors of the last completion test (the final ||p_v - p_t|| and theta) and
+        the dead-locks detected."""
         e = getattr(self, "_errors", None)
         return {
             "final_distance_m": None if e is None else e[0],
             "final_theta_rad": None if e is None else e[1],
+            "deadlocks": list(self.deadlocks),
         }
 
     def _retry_weights(self) -> dict[str, float]:
         s = self.settings
         return {"alpha_u": s.alpha_u, "alpha_d": 0.0, "alpha_t": s.alpha_t, "alpha_o": s.alpha_o}
+
+    # -------------------------------------------------------------- the approach
+
+    def _choose_approach(
+        self, obs: Observation, p_v: np.ndarray, p_t: np.ndarray, r_t: float
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The approach direction u and point A of least cost (see the class docstring)."""
+        g, r_e = self.guidance, self.scenario.robots.radius
+        arena = inner_arena(self.scenario)
+        scene = self.guide.clearance_map(arena, obs.obstacles)
+        blocked = self.guide.clearance_map(
+            arena, (*obs.obstacles, disc_polygon(p_t, r_t + g.approach_margin))
+        )
+        tree = blocked.tree(p_v, g.footprint_envelop, within=0.3)
+        if tree is None:
+            return None
+        cost_map, route_to = tree
+        chi = obs.chi
+        r2 = R_R @ (chi[0] - chi[1])
+        r2 = r2 / max(np.linalg.norm(r2), 1e-9)
+        to_goal = self._transport_direction(scene, p_t, obs.receptacle.center)
+        half = 0.5 * np.mean(self.scenario.controller.robot_distance)
+        best = None
+        for j in range(g.directions):
+            phi = 2 * np.pi * j / g.directions
+            u = np.array([np.cos(phi), np.sin(phi)])
+            if any(u @ b > np.cos(np.pi / g.directions) for b in self._bad):
+                continue
+            A = p_t - u * (r_t + g.approach_distance)
+            if blocked.clearance_at(A) < g.footprint_envelop - 0.02:
+                continue
+            n = np.array([-u[1], u[0]])
+            robots_there = [p_t + 0.02 * u + side * half * n for side in (1.0, -1.0)]
+            if min(scene.clearance_at(c) for c in robots_there) < r_e + 0.005:
+                continue  # no room for the robots on either side of the object
+            c = cost_map[blocked.cell(A)]
+            if not np.isfinite(c):
+                continue
+            turn = float(np.arccos(np.clip(r2 @ u, -1, 1)))
+            away = float(np.arccos(np.clip(to_goal @ u, -1, 1)))
+            cost = c + g.turn_cost * turn + g.transport_cost * away
+            if self._u is not None and u @ self._u > np.cos(np.pi / g.directions):
+                cost -= 0.15  # keep the approach chosen unless another is clearly better
+            if best is None or cost < best[0]:
+                best = (cost, u, A)
+        if best is None:
+            return None
+        _, u, A = best
+        self.guide.route = route_to(A)
+        self.guide.goal = A
+        return u, A
+
+    def _transport_direction(self, scene, p_t: np.ndarray, T_z: np.ndarray) -> np.ndarray:  # noqa: ANN001
+        """The direction the transport will first take: along its route from the object,
+        0.3 m out (straight to T_z when there is no route)."""
+        g = self.guidance
+        tree = scene.tree(p_t, g.footprint_transport, within=0.3)
+        route = None if tree is None else tree[1](T_z)
+        if route is not None:
+            guide = Guide(g.footprint_transport, g.resolution, 0.3)
+            guide.route, guide.goal = route, T_z
+            ahead = guide.point_at(0.3)
+        else:
+            ahead = T_z
+        d = ahead - p_t
+        return d / max(np.linalg.norm(d), 1e-9)
+
+    def _target(self, obs: Observation, p_v: np.ndarray, p_t: np.ndarray, r_t: float, theta: float):
+        """The phase now, the point (9) draws p_v to, the object margin of (15) and a
+        note of what changed."""
+        g, s = self.guidance, self.settings
+        note = ""
+        if not g.enabled:
+            return p_t, s.object_margin, note
+        if self.phase == "approach":
+            stale = obs.t - self._planned_at > g.replan_period or (
+                self._approach is not None and self.guide.deviation(p_v) > g.off_route
+            )
+            if self._approach is None or stale:
+                choice = self._choose_approach(obs, p_v, p_t, r_t)
+                self._planned_at = obs.t
+                if choice is None:
+                    self.phase = "envelop"  # no approach has room: the paper's MPC
+                    return p_t, s.object_margin, "no approach pose has room: envelop directly"
+                self._u, self._approach = choice
+            A = self._approach
+            if np.linalg.norm(p_v - A) <= g.approach_tolerance and theta <= g.approach_theta:
+                self.phase = "envelop"
+                self.progress.reset()
+                note = "at the approach point: envelop"
+            else:
+                if self.progress.update(obs.t, self.guide.remaining(p_v)):
+                    self.deadlocks.append({"t": obs.t, "phase": "approach"})
+                    self._bad.append(self._u)
+                    self._approach = None
+                    self.progress.reset()
+                    return self.guide.carrot(p_v), g.approach_margin, "dead-lock: a new approach"
+                return self.guide.carrot(p_v), g.approach_margin, note
+        # enveloping: p_v to p_t
+        if self.progress.update(obs.t, float(np.linalg.norm(p_v - p_t))):
+            self.deadlocks.append({"t": obs.t, "phase": "envelop"})
+            self.progress.reset()
+            if self._u is not None:
+                self._bad.append(self._u)
+            self.phase, self._approach = "approach", None
+            return p_t, s.object_margin, "dead-lock: back to an approach"
+        return p_t, s.object_margin, note
 
     def step(self, obs: Observation) -> Command:
         """The command for the next control period."""
@@ -296,17 +459,18 @@ class EnvelopingController(MPCController):
         p_v = virtual_center(chi, q)
         distance = float(np.linalg.norm(p_v - p_t))
         theta = relative_orientation(p_t, chi, q, use_eq10=True)
-        steer = distance < s.d_a
+        target, margin, note = self._target(obs, p_v, p_t, r_t, theta)
+        steer = distance < s.d_a or (self.phase == "approach" and self.guidance.enabled)
         res, fallback = None, ""
         a_theta = self.last.alpha_theta if self.last else 0.0
         n_obs = self.last.n_obstacles if self.last else 0
-        solved = self._due()
+        solved = self._due() or bool(note)
         if solved:
             J = self.estimator.J
             a_theta = 0.0
             if steer:
                 M = (m - 1) // 2
-                g_d = terms.grad_F_d(chi, q, p_t, s.K_d, J, m)
+                g_d = terms.grad_F_d(chi, q, target, s.K_d, J, m)
                 g_t = terms.grad_F_theta(chi, q[M], p_t, J, m)
                 a_theta = terms.alpha_theta(s.alpha_d, g_d, g_t)
             points = np.vstack([chi[0], q, chi[1]])
@@ -319,13 +483,14 @@ class EnvelopingController(MPCController):
                     q,
                     J,
                     p_t,
-                    r_t + s.object_margin,
+                    r_t + margin,
                     obstacles,
                     alpha_theta=a_theta if weights is None else 0.0,
                     steer_active=steer and weights is None,
                     weights=weights,
                     warm=self._plan,
                     shift=self._plan_index,
+                    target=target,
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)
@@ -341,4 +506,7 @@ class EnvelopingController(MPCController):
             alpha_theta=a_theta,
             steer_active=steer,
             n_obstacles=n_obs,
+            phase=self.phase,
+            target=target,
+            note=note,
         )

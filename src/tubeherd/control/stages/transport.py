@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from tubeherd.avoidance import make_avoidance
+from tubeherd.avoidance.maxmargin import r_h
 from tubeherd.control.mpc import terms
 from tubeherd.control.mpc.controller import (
     MPCController,
@@ -24,6 +25,7 @@ from tubeherd.control.mpc.controller import (
 )
 from tubeherd.control.mpc.terms import Term
 from tubeherd.control.mpc.transcription import (
+    N_COMMANDS,
     Constraint,
     MPCResult,
     ShootingProblem,
@@ -33,7 +35,8 @@ from tubeherd.control.mpc.transcription import (
 from tubeherd.core import Command, Observation, Rect, Stage
 from tubeherd.model.estimation import object_prior
 from tubeherd.model.geometry import convex_hull, point_polygon_distance
-from tubeherd.model.kinematics import relative_orientation
+from tubeherd.model.kinematics import R_R, relative_orientation
+from tubeherd.planning.guidance import Guide, Progress, disc_polygon
 from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
 
 __all__ = ["TransportController", "TransportProblem", "object_in_loop"]
@@ -62,7 +65,7 @@ class TransportProblem(ShootingProblem):
         weights are ``controller.transport``'s and d_min is its ``safe_margin``.
     """
 
-    weight_names = ("alpha_u", "alpha_d", "alpha_o")
+    weight_names = ("alpha_u", "alpha_d", "alpha_o", "alpha_w")
 
     def __init__(
         self,
@@ -96,14 +99,20 @@ class TransportProblem(ShootingProblem):
             d_min=s.safe_margin,
             obstacle_range=controller.obstacle_range,
         )
+        self.n_z = self.avoidance.n_variables
         self.param("x_init", self.nx)
         J_t = ca.reshape(self.param("J_t", 8), 2, 4)
         self._T_z = self.param("T_z", 2)
+        self._r_t = self.param("r_t", 1)[0]
         a = {name: self.param(name, 1)[0] for name in self.weight_names}
         self.avoidance.declare(self.param)
-        self.build(J_t, {"F_u": a["alpha_u"], "F_d": a["alpha_d"], "F_o": a["alpha_o"]}, s.Q_u)
+        self.build(
+            J_t,
+            {"F_u": a["alpha_u"], "F_d": a["alpha_d"], "F_o": a["alpha_o"], "F_w": a["alpha_w"]},
+            s.Q_u,
+        )
 
-    def state_terms(self, x: ca.SX) -> list[Term]:
+    def state_terms(self, x: ca.SX, z: ca.SX | None = None) -> list[Term]:
         L, w = self.layout, self._weights_sym
         chi1, chi2, p_t = x[L.chi(1)], x[L.chi(2)], x[L.rest]
         return [
@@ -111,16 +120,36 @@ class TransportProblem(ShootingProblem):
             Term(
                 "F_o",
                 w["F_o"],
-                ca.vertcat(*self.avoidance.residuals([chi1, p_t, chi2]), ca.SX(0, 1)),
+                ca.vertcat(*self.avoidance.residuals([chi1, p_t, chi2], z), ca.SX(0, 1)),
             ),
+            Term("F_w", w["F_w"], self._wall_residuals(chi1, chi2, p_t)),
         ]
 
+    def _wall_residuals(self, chi1: ca.SX, chi2: ca.SX, p_t: ca.SX) -> ca.SX:
+        """The walls as four hyperplanes of the max-margin term: the bump (20) of each
+        point's clearance from each wall (the robots' rims, the object's circle) within
+        ``controller.guidance.wall_margin`` (off when it is 0)."""
+        d_min = self.controller.guidance.wall_margin
+        if d_min <= 0:
+            return ca.SX(0, 1)
+        a, r_e = self.arena, self.robots.radius
+        out = []
+        for h, r in ((chi1, r_e), (chi2, r_e), (p_t, self._r_t)):
+            for d in (h[0] - a.xmin, a.xmax - h[0], h[1] - a.ymin, a.ymax - h[1]):
+                out.append(r_h(d - r, d_min))
+        return ca.vertcat(*out)
+
     def input_constraints(self, x: ca.SX, u: ca.SX) -> list[Constraint]:
-        """(22f) times ||chi_1 - chi_2||: (x1 - x2) dy - (y1 - y2) dx >= 0."""
+        """(22f) times ||chi_1 - chi_2||: (x1 - x2) dy - (y1 - y2) dx >= 0; and the
+        avoidance method's constraints on its variables."""
         L = self.layout
         _, dp = self.carried_step(x, u)
         d = x[L.chi(1)] - x[L.chi(2)]
-        return [(d[0] * dp[1] - d[1] * dp[0], 0.0, np.inf)]
+        pull = [(d[0] * dp[1] - d[1] * dp[0], 0.0, np.inf)]
+        return pull + (self.avoidance.constraints(u[N_COMMANDS:]) if self.n_z else [])
+
+    def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.avoidance.variable_bounds()
 
     def carried_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(22e), without r_t: each solve moves them r_t in (:meth:`solve`)."""
@@ -171,12 +200,14 @@ class TransportProblem(ShootingProblem):
             raise ValueError(f"J_t must be (2, 4), got {J_t.shape}")
         p_t = np.asarray(p_t, dtype=float).reshape(2)
         x_init = np.concatenate([robots_state(robots), p_t])
+        obstacles = list(obstacles)
         values = {
             "x_init": x_init,
             "J_t": J_t.reshape(-1, order="F"),
             "T_z": np.asarray(T_z, dtype=float).reshape(2),
+            "r_t": float(r_t),
             **self.weight_values(self.settings, self.weight_names, weights),
-            **self.avoidance.values(list(obstacles)),
+            **self.avoidance.values(obstacles),
         }
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         stride = self.nx + self.n_u
@@ -194,6 +225,7 @@ class TransportProblem(ShootingProblem):
             lbx,
             ubx,
             finish=lambda states: {"p_t": states[:, rest : rest + 2]},
+            z0=self.avoidance.initial(obstacles) if self.n_z else None,
         )
 
 
@@ -213,6 +245,12 @@ class TransportController(MPCController):
     ``simulation.delivered_when: object_inside``, the whole object does; it sends the
     mission back to enveloping when the object has been outside the tube's loop for
     ``escape_patience`` periods in a row.
+
+    With guidance on, (23) draws p_t to the carrot of a route from p_t to T_z for the
+    transport system's footprint (replanned every ``replan_period`` and when p_t is
+    ``off_route``), and the walls repel the robots and the object (``wall_margin``). No
+    progress along the route for ``deadlock_time`` is a dead-lock: the route's next
+    stretch is blocked off (a disc on it) and the route replanned around it.
     """
 
     name = Stage.TRANSPORT
@@ -233,10 +271,100 @@ class TransportController(MPCController):
             dt=scenario.simulation.control_period,
         )
         self._outside = 0
+        g = self.guidance = scenario.controller.guidance
+        self.guide = Guide(g.footprint_transport, g.resolution, g.lookahead)
+        self.progress = Progress(g.deadlock_time, g.deadlock_progress)
+        self.deadlocks: list[dict[str, Any]] = []
+        self._blocks: list[np.ndarray] = []
+        self._planned_at = -np.inf
+        self._escape: tuple[float, np.ndarray] | None = None  # (until, point)
 
     def reset(self) -> None:
         super().reset()
         self._outside = 0
+        self._blocks = []
+        self._escape = None
+        self._planned_at = -np.inf
+        self.guide.route = self.guide.goal = None
+        self.progress.reset()
+
+    def summary(self) -> dict[str, Any]:
+        return {"deadlocks": list(self.deadlocks)}
+
+    def _turn_room(self) -> float:
+        """The clearance the transport system needs to turn about the object, m."""
+        c = self.scenario.controller
+        return 0.5 * c.robot_distance[1] + self.scenario.robots.radius + 0.02
+
+    def _room(self, obs: Observation, p_t: np.ndarray) -> np.ndarray:
+        """Where to draw the object to get room: the nearest point within ``escape_reach``
+        with room to turn, ahead of the system (where it can go without turning) rather
+        than behind; the roomiest one when none has room."""
+        g = self.guidance
+        cmap = self.guide.clearance_map(inner_arena(self.scenario), obs.obstacles)
+        X, Y = np.meshgrid(cmap.xs, cmap.ys, indexing="ij")
+        d = np.hypot(X - p_t[0], Y - p_t[1])
+        fwd = R_R @ (obs.chi[0] - obs.chi[1])
+        fwd = fwd / max(np.linalg.norm(fwd), 1e-9)
+        ahead = ((X - p_t[0]) * fwd[0] + (Y - p_t[1]) * fwd[1]) / np.maximum(d, 1e-9)
+        room = np.minimum(cmap.clearance, self._turn_room())
+        score = np.where(d <= g.escape_reach, room - 0.1 * d + 0.03 * ahead, -np.inf)
+        i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+        return cmap.point(i, j)
+
+    def _turn_needed(self, obs: Observation, p_t: np.ndarray) -> np.ndarray | None:
+        """A point to get room first, when the route turns back on the system's heading
+        (by more than 100 degrees) and there is no room to turn where the object is."""
+        if self.guide.route is None or len(self.guide.route.points) < 2:
+            return None
+        fwd = R_R @ (obs.chi[0] - obs.chi[1])
+        way = self.guide.point_at(0.25) - p_t
+        n_f, n_w = np.linalg.norm(fwd), np.linalg.norm(way)
+        if n_f < 1e-9 or n_w < 1e-9 or fwd @ way / (n_f * n_w) > np.cos(np.radians(100)):
+            return None
+        cmap = self.guide.clearance_map(inner_arena(self.scenario), obs.obstacles)
+        if cmap.clearance_at(p_t) >= self._turn_room():
+            return None
+        return self._room(obs, p_t)
+
+    def _target(self, obs: Observation, p_t: np.ndarray) -> tuple[np.ndarray, str]:
+        """The point (23) draws p_t to now, and a note of what changed."""
+        g, T_z = self.guidance, obs.receptacle.center
+        if not g.enabled:
+            return T_z, ""
+        note = ""
+        if self.guide.goal is not None and self.progress.update(obs.t, self.guide.remaining(p_t)):
+            self.deadlocks.append({"t": obs.t, "phase": "transport"})
+            self.progress.reset()
+            if self.guide.route is not None:
+                ahead = self.guide.point_at(self.guide._project(p_t)[0] + 0.2)
+                if np.linalg.norm(ahead - T_z) > 0.25:
+                    self._blocks.append(disc_polygon(ahead, 0.08))
+            self._planned_at = -np.inf
+            room = self._room(obs, p_t)
+            self._escape = (obs.t + g.escape_time, room)
+            note = "dead-lock: out to the nearest room, then a new route"
+        if self._escape is not None:
+            until, room = self._escape
+            if obs.t < until and np.linalg.norm(p_t - room) > 0.04:
+                return room, note
+            self._escape = None
+            self.progress.reset()
+        stale = (
+            self.guide.goal is None
+            or obs.t - self._planned_at > g.replan_period
+            or (self.guide.route is not None and self.guide.deviation(p_t) > g.off_route)
+        )
+        if stale:
+            arena = inner_arena(self.scenario)
+            self.guide.plan(arena, (*obs.obstacles, *self._blocks), p_t, T_z, within=0.3)
+            self._planned_at = obs.t
+            turn = self._turn_needed(obs, p_t)
+            if turn is not None:
+                self._escape = (obs.t + g.escape_time, turn)
+                self.progress.reset()
+                return turn, "a sharp turn and no room: first forward to where there is"
+        return self.guide.carrot(p_t), note
 
     def done(self, obs: Observation) -> str | None:
         if self.whole_object:
@@ -259,7 +387,7 @@ class TransportController(MPCController):
 
     def _retry_weights(self) -> dict[str, float]:
         s = self.settings
-        return {"alpha_u": s.alpha_u, "alpha_d": 0.0, "alpha_o": s.alpha_o}
+        return {"alpha_u": s.alpha_u, "alpha_d": 0.0, "alpha_o": s.alpha_o, "alpha_w": s.alpha_w}
 
     def step(self, obs: Observation) -> Command:
         p_t, r_t = object_circle(obs)
@@ -267,24 +395,28 @@ class TransportController(MPCController):
         T_z = obs.receptacle.center
         q = fill_markers(obs.markers, obs.chi, None)
         theta = relative_orientation(p_t, obs.chi, q, use_eq10=True)
+        target, note = self._target(obs, p_t)
         res, fallback = None, ""
         n_obs = self.last.n_obstacles if self.last else 0
-        solved = self._due()
+        solved = self._due() or bool(note)
         if solved:
             points = np.vstack([obs.chi[0], p_t, obs.chi[1]])
             obstacles = self.problem.avoidance.feedback(points, obs.obstacles)
             n_obs = len(obstacles)
             J_t = self.estimator.J
 
+            near_goal = np.linalg.norm(p_t - T_z) < self.guidance.goal_radius
+            walls_off = {"alpha_w": 0.0} if near_goal or not self.guidance.enabled else {}
+
             def solve(weights: dict[str, float] | None) -> MPCResult:
                 return self.problem.solve(
                     obs.robots,
                     p_t,
                     J_t,
-                    T_z,
+                    target,
                     r_t,
                     obstacles,
-                    weights=weights,
+                    weights={**(weights or {}), **walls_off} or None,
                     warm=self._plan,
                     shift=self._plan_index,
                 )
@@ -302,4 +434,7 @@ class TransportController(MPCController):
             alpha_theta=0.0,
             steer_active=False,
             n_obstacles=n_obs,
+            phase="transport",
+            target=target,
+            note=note,
         )
