@@ -132,7 +132,7 @@ COMMAND_SIZE = _COMMAND.size + TAG  # 68
 # magic, version, type, robot, flags, reserved, ack seq, session, robot time us,
 # battery V, odometry x, y, theta, v, w, 8 counters
 _STATUS = struct.Struct("<2sBBBBHQIQffffff8I")
-STATUS_SIZE = _STATUS.size + TAG  # 108
+STATUS_SIZE = _STATUS.size + TAG  # 116
 # magic, version, type, robot, reason, reserved
 _NACK = struct.Struct("<2sBBBBH")
 NACK_SIZE = _NACK.size  # 8 (not signed: it says that a packet's signature was wrong)
@@ -476,12 +476,16 @@ class RobotEndpoint:
             back = self.top - c.seq
             seen = back < WINDOW and (self.window >> back) & 1
             return (Reject.REPLAYED if seen else Reject.OUT_OF_ORDER), c
+        # Staleness without a shared clock: d = robot clock - host clock at sending; its
+        # minimum over accepted packets (allowed to creep up by DRIFT of the time between
+        # them) is the link's base delay; a packet later than that by more than its
+        # lifetime is stale.
         d = now_us - c.send_time_us
         offset = d
         if self.offset is not None:
-            creep = int((now_us - self.last_accept_us) * DRIFT)
+            creep = (now_us - self.last_accept_us) // round(1 / DRIFT)
             offset = min(d, self.offset + creep)
-        if d - offset > round(c.lifetime * 1e6):
+        if d - offset > _lifetime_us(c):
             return Reject.STALE, c
         # accepted: the window, the offset and the command
         if self.top is None:
@@ -510,7 +514,7 @@ class RobotEndpoint:
                 self.target = self.out = (0.0, 0.0)
             else:
                 self.target = (v, w)
-            self.deadline_us = now_us + round(c.lifetime * 1e6)
+            self.deadline_us = now_us + _lifetime_us(c)
             self.watchdog_stopped = False
             return verdict, self.status_packet(now_us, c.seq)
         if verdict is Reject.HELLO:
@@ -569,6 +573,10 @@ class RobotEndpoint:
         w = _ramp(self.out[1], self.target[1], lim.alpha_max * dt)
         self.out = (v, w)
         return self.out
+
+
+def _lifetime_us(c: WireCommand) -> int:
+    return round(c.lifetime * 1000) * 1000
 
 
 def _ramp(x: float, target: float, step: float) -> float:
