@@ -111,10 +111,11 @@ def lib(tmp_path_factory):
 class CRobot:
     """The C core's robot, with RobotEndpoint's methods."""
 
-    def __init__(self, lib, robot=1, key=KEY, session=SESSION, limits=RobotLimits()):
+    def __init__(self, lib, robot=1, key=KEY, session=SESSION, limits=None):
         self.lib = lib
         self._key = ctypes.create_string_buffer(key, len(key))  # kept alive: the core holds it
         self.mem = ctypes.create_string_buffer(lib.th_robot_sizeof())
+        limits = limits or RobotLimits()
         lib.th_robot_init(
             self.mem,
             robot,
@@ -139,7 +140,7 @@ class CRobot:
     def counters(self):
         a = (ctypes.c_uint32 * 8)()
         self.lib.th_robot_counters(self.mem, a)
-        return dict(zip(COUNTER_NAMES, list(a)))
+        return dict(zip(COUNTER_NAMES, list(a), strict=True))
 
 
 def test_sha256_and_hmac_match_the_standard_library(lib):

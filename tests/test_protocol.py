@@ -74,7 +74,16 @@ def test_status_round_trip_and_signature(ack, v, counts):
     from tubeherd.plants.hardware.protocol import COUNTER_NAMES
 
     s = Status(
-        2, ack, SESSION, 123, 3.9, (v, 0.5, -1.0), v, 0.25, 6, dict(zip(COUNTER_NAMES, counts))
+        2,
+        ack,
+        SESSION,
+        123,
+        3.9,
+        (v, 0.5, -1.0),
+        v,
+        0.25,
+        6,
+        dict(zip(COUNTER_NAMES, counts, strict=True)),
     )
     p = encode_status(KEY, s)
     assert len(p) == STATUS_SIZE == 116
@@ -216,7 +225,7 @@ def test_robot_side_limits_and_ramp():
     assert outs[0] == pytest.approx((0.005, -0.02))
     assert max(abs(o[0]) for o in outs) == pytest.approx(0.15)
     assert min(o[1] for o in outs) == pytest.approx(-0.4)
-    steps = [abs(b[0] - a[0]) for a, b in zip(outs, outs[1:])]
+    steps = [abs(b[0] - a[0]) for a, b in zip(outs, outs[1:], strict=False)]
     assert max(steps) <= 1.0 * 0.005 + 1e-12
     # A stop command stops at once, without the ramp.
     r.receive(cmd(2, 0, flags=Flag.STOP, lifetime=1.0), 200_000)
