@@ -137,7 +137,9 @@ def add_commands(sub: argparse._SubParsersAction, overrides) -> None:  # noqa: A
         "--serial-pty", action="store_true", help="serve both robots on a pseudo-terminal"
     )
     q.add_argument(
-        "--camera-stops-after", type=float, help="fault injection: the camera goes quiet after S s"
+        "--camera-stops-after",
+        type=float,
+        help="fault injection: the camera goes quiet S s after its first subscriber",
     )
     q.add_argument("--quiet", action="store_true")
     overrides(q)

@@ -158,9 +158,9 @@ class RigConfig(_Model):
     link: Annotated[UdpLinkSettings | SerialLinkSettings, Field(discriminator="kind")] = Field(
         description="how the host reaches the robots"
     )
-    robots: RobotSettings = RobotSettings()
-    camera: CameraSettings = CameraSettings()
-    live: LiveSettings = LiveSettings()
+    robots: RobotSettings = Field(RobotSettings(), description="what the robots enforce")
+    camera: CameraSettings = Field(CameraSettings(), description="the observation source")
+    live: LiveSettings = Field(LiveSettings(), description="the live loop's timing")
 
     @model_validator(mode="after")
     def _one_key(self) -> RigConfig:
@@ -183,7 +183,13 @@ def parse_rig(data: Any, source: str = "rig config", base: Path | None = None) -
     try:
         cfg = RigConfig.model_validate(data)
     except ValidationError as e:
-        problems = list(dict.fromkeys(_format_error(err, data) for err in e.errors()))
+        errors = []
+        for err in e.errors():
+            loc = tuple(err["loc"])
+            if loc[:1] == ("link",) and loc[1:2] in (("udp",), ("serial",)):
+                err = {**err, "loc": loc[:1] + loc[2:]}  # the union's tag is not a key
+            errors.append(err)
+        problems = list(dict.fromkeys(_format_error(err, data) for err in errors))
         raise ScenarioError(problems[:20], source) from None
     if base is not None:
         upd: dict[str, Any] = {}

@@ -11,6 +11,7 @@ signature (its key differs) or whose port refuses the packets is an
 
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
@@ -222,18 +223,24 @@ class PacketLink:
         return self._session.get(robot)
 
     def open(self, timeout: float = 2.0, key_source: str = "the key") -> None:
-        """Hello every robot (every 0.1 s) until each answers, for at most ``timeout`` s."""
+        """Hello every robot (every 0.1 s) until each answers, for at most ``timeout`` s
+        (again on a link already open: each robot must answer anew)."""
         import selectors
 
         sel = selectors.DefaultSelector()
         for fd in self.fileno_list():
             sel.register(fd, selectors.EVENT_READ)
         try:
-            end = self.clock() + timeout
+            start = self.clock()
+            end = start + timeout
             next_hello = 0.0
             while True:
                 now = self.clock()
-                missing = [r for r in self.robots if r not in self._session]
+                missing = [
+                    r
+                    for r in self.robots
+                    if r not in self._session or self._heard.get(r, -math.inf) < start
+                ]
                 if not missing:
                     return
                 if now >= end:

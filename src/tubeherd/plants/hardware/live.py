@@ -146,21 +146,23 @@ def run_live(
 
     cfg = config if isinstance(config, RigConfig) else load_rig(config)
     scenario = rig_scenario(cfg, overrides)
-    stages = default_stages(scenario)  # built before the clock starts (seconds of CasADi)
     handler = _Interrupt()
     ctx = stop_signals(handler) if handle_signals else _no_signals()
     old_switch = sys.getswitchinterval()
     with ctx as wakeup_fd:
         plant = make_rig_plant(cfg, scenario, wakeup_fd)
-        handler.plant = plant
-        if handler.pending:
-            plant.close()
-            raise InputError(f"interrupted ({handler.pending}) before the mission started")
-        # The clock thread wakes within 1 ms of its tick even while the controller's
-        # Python code holds the interpreter (the default switch interval is 5 ms).
-        sys.setswitchinterval(0.001)
-        try:
-            with plant:
+        with plant:
+            # The robots and the camera first (bad input fails in a second), then the
+            # controllers (seconds of CasADi), then the clock.
+            plant.connect()
+            stages = default_stages(scenario)
+            handler.plant = plant
+            if handler.pending:
+                raise InputError(f"interrupted ({handler.pending}) before the mission started")
+            # The clock thread wakes within 1 ms of its tick even while the controller's
+            # Python code holds the interpreter (the default switch interval is 5 ms).
+            sys.setswitchinterval(0.001)
+            try:
                 return run_mission(
                     scenario,
                     plant=plant,
@@ -170,8 +172,8 @@ def run_live(
                     progress=progress,
                     scenario_path=str(cfg.scenario),
                 )
-        finally:
-            sys.setswitchinterval(old_switch)
+            finally:
+                sys.setswitchinterval(old_switch)
 
 
 @contextmanager

@@ -176,27 +176,40 @@ class RigPlant:
 
     # ------------------------------------------------------------------ protocol
 
-    def reset(self, seed: int | None = 0) -> Observation:
-        """Open the link (the handshake), wait for the camera's first frame, start the
-        clock; the observation of tick 0. ``seed`` is unused (the world is real)."""
-        if self._thread is not None:
-            raise RuntimeError("a RigPlant runs one mission; make a new one")
+    def connect(self) -> None:
+        """The handshake with both robots and a fresh frame from the camera (InputError
+        naming what failed); :meth:`reset` does it (again: a connection made earlier
+        must still answer)."""
         self.link.open(self.handshake_timeout, key_source=self.key_source)
-        end = self.clock() + self.handshake_timeout
+        start = self.clock()
+        end = start + self.handshake_timeout
         sel = selectors.DefaultSelector()
         sel.register(self.camera.fileno(), selectors.EVENT_READ)
+
+        def fresh() -> bool:
+            c = self.camera.latest_capture
+            return c is not None and start - c < self.max_age / 2
+
         try:
-            while self.camera.latest is None and self.clock() < end:
+            self.camera.poll()
+            while not fresh() and self.clock() < end:
                 self.camera.subscribe_if_due()
                 sel.select(min(0.1, max(0.0, end - self.clock())))
                 self.camera.poll()
         finally:
             sel.close()
-        if self.camera.latest is None:
+        if not fresh():
             self.link.stop_all()
             raise InputError(
                 f"camera at {self.camera.describe()}: no observation within {self.handshake_timeout:g} s"
             )
+
+    def reset(self, seed: int | None = 0) -> Observation:
+        """Connect (if not yet), start the clock; the observation of tick 0. ``seed`` is
+        unused (the world is real)."""
+        if self._thread is not None:
+            raise RuntimeError("a RigPlant runs one mission; make a new one")
+        self.connect()
         self._t0 = self.clock()
         with self._cv:
             self._tick(self._t0)

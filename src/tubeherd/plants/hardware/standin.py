@@ -155,7 +155,8 @@ class RobotSim:
         Serve both robots on one pseudo-terminal (its path in the ``ready`` event and
         in :attr:`serial_path`) instead of UDP.
     camera_stops_after : float, optional
-        Fault injection: the camera sends nothing after this many seconds.
+        Fault injection: the camera sends nothing from this many seconds after its first
+        subscriber on.
     clock : callable
         Monotonic seconds.
     """
@@ -222,6 +223,8 @@ class RobotSim:
             raise
         self._subscribers: dict[tuple[str, int], float] = {}
         self._obs_seq = 0
+        self._first_subscriber: float | None = None
+        self._camera_quiet = False
         self._stop_requested: str | None = None
         self.max_lag = 0.0
         self.stats: dict[str, Any] = {"frames_sent": 0, "steps": 0}
@@ -315,11 +318,17 @@ class RobotSim:
             except OSError:
                 pass
 
-    def _camera(self, now: float, obs: Any, started: float) -> None:
-        if self.camera_stops_after is not None and now - started > self.camera_stops_after:
-            return
+    def _camera(self, now: float, obs: Any) -> None:
         self._subscribers = {a: t for a, t in self._subscribers.items() if now - t < 3.0}
         if not self._subscribers:
+            return
+        if self._first_subscriber is None:
+            self._first_subscriber = now
+        quiet = self.camera_stops_after
+        if quiet is not None and now - self._first_subscriber > quiet:
+            if not self._camera_quiet:
+                self._camera_quiet = True
+                self.event("camera_quiet")
             return
         self._obs_seq += 1
         packet = encode_observation(self.key, self._obs_seq, obs, 0)
@@ -399,7 +408,7 @@ class RobotSim:
                             self.event("standstill", robot=r, stopped_at=stopping.pop(r)["since"])
                     self._odometry(obs, start_poses, now - started)
                     if now >= next_frame:
-                        self._camera(now, obs, started)
+                        self._camera(now, obs)
                         next_frame += 1.0 / self.fps
                         if next_frame < now:
                             next_frame = now + 1.0 / self.fps
