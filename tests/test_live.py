@@ -22,6 +22,7 @@ import yaml
 
 from tubeherd.cli import main
 from tubeherd.plants.hardware.links import UdpLink
+from tubeherd.plants.hardware.standin import StandInProcess, rehearsal_rig
 from tubeherd.runner import read_log
 
 pytestmark = pytest.mark.slow
@@ -31,52 +32,8 @@ pytestmark = pytest.mark.slow
 LOAD_TOLERANCE = 0.06
 
 
-def free_ports(n: int) -> list[int]:
-    socks = []
-    for _ in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
-def make_rig(tmp: Path, key: str | None = None, **live) -> Path:
-    key = key or secrets.token_hex(32)
-    (tmp / "rig.key").write_text(key + "\n")
-    cam, p1, p2 = free_ports(3)
-    cfg = {
-        "schema_version": 1,
-        "name": "test-rig",
-        "scenario": "demo",
-        "key_file": "rig.key",
-        "link": {
-            "kind": "udp",
-            "robots": [
-                {"id": 1, "host": "127.0.0.1", "port": p1},
-                {"id": 2, "host": "127.0.0.1", "port": p2},
-            ],
-        },
-        "camera": {"kind": "robot-sim", "host": "127.0.0.1", "port": cam, "max_age": 0.5},
-        "live": {"handshake_timeout": 3.0, **live},
-    }
-    path = tmp / "rig.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return path
-
-
-def events(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-    return out
+def make_rig(tmp: Path, **live) -> Path:
+    return rehearsal_rig(tmp, **live)
 
 
 def wait_for(pred, timeout: float, what: str):
@@ -89,55 +46,15 @@ def wait_for(pred, timeout: float, what: str):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
-class StandIn:
-    """``tubeherd robot-sim`` as a subprocess, bounded by ``duration``."""
-
-    def __init__(self, rig: Path, tmp: Path, duration: float = 60, *args: str, key_file=None):
-        self.events_path = tmp / f"events-{time.monotonic_ns()}.jsonl"
-        cfg = rig
-        if key_file is not None:  # the same rig with another key
-            data = yaml.safe_load(rig.read_text())
-            data["key_file"] = str(key_file)
-            cfg = tmp / "rig-other-key.yaml"
-            cfg.write_text(yaml.safe_dump(data))
-        self.proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "tubeherd.cli",
-                "robot-sim",
-                str(cfg),
-                "--quiet",
-                "--duration",
-                str(duration),
-                "--events",
-                str(self.events_path),
-                *args,
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        wait_for(
-            lambda: (
-                any(e["event"] == "ready" for e in self.events()) or self.proc.poll() is not None
-            ),
-            60,
-            "robot-sim ready",
-        )
-        assert self.proc.poll() is None, self.proc.stderr.read()
-
-    def events(self, kind: str | None = None) -> list[dict]:
-        ev = events(self.events_path)
-        return [e for e in ev if kind is None or e["event"] == kind]
-
-    def stop(self) -> dict:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        self.proc.wait(timeout=20)
-        ends = self.events("end")
-        assert ends, self.proc.stderr.read()
-        return ends[-1]
+def StandIn(rig: Path, tmp: Path, duration: float = 60, *args: str, key_file=None):  # noqa: N802
+    """``tubeherd robot-sim`` for the rig (with another key file if given)."""
+    cfg = rig
+    if key_file is not None:
+        data = yaml.safe_load(rig.read_text())
+        data["key_file"] = str(key_file)
+        cfg = tmp / "rig-other-key.yaml"
+        cfg.write_text(yaml.safe_dump(data))
+    return StandInProcess(cfg, tmp / f"events-{time.monotonic_ns()}.jsonl", duration, *args)
 
 
 def live_proc(rig: Path, out: Path, *args: str) -> subprocess.Popen:

@@ -11,8 +11,8 @@ ideal observation at ``fps`` to every host that subscribed in the last 3 s.
 
 Events (JSON Lines, ``--events FILE``) are dated on ``time.monotonic()``, which all
 processes of one machine share: ``ready``, each robot's first ``moving``, each
-``stop`` (an explicit stop command) and ``watchdog`` stop with the last accepted
-command's arrival, ``standstill`` and at the end the counters, the world's truth and
+``stop`` (an explicit stop command), each ``watchdog`` stop of a robot that was
+running (with the last accepted command's arrival and its deadline), ``standstill`` and at the end the counters, the world's truth and
 the timing.
 """
 
@@ -27,6 +27,7 @@ import secrets
 import selectors
 import signal
 import socket
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -50,7 +51,15 @@ from tubeherd.plants.hardware.protocol import (
 )
 from tubeherd.scenario.schema import Scenario
 
-__all__ = ["NetEm", "NetEmSettings", "RobotSim"]
+__all__ = [
+    "NetEm",
+    "NetEmSettings",
+    "RobotSim",
+    "StandInProcess",
+    "free_udp_ports",
+    "read_events",
+    "rehearsal_rig",
+]
 
 
 @dataclass(frozen=True)
@@ -382,9 +391,10 @@ class RobotSim:
                     u = np.zeros(4)
                     for r in (1, 2):
                         ep = self.endpoints[r]
+                        running = ep.target != (0.0, 0.0) or ep.out != (0.0, 0.0)
                         v, w = ep.tick(now_us, dt)
                         u[2 * (r - 1) : 2 * r] = (v, w)
-                        if ep.watchdog_stopped and not was_watchdog[r]:
+                        if ep.watchdog_stopped and not was_watchdog[r] and running:
                             self.event(
                                 "watchdog",
                                 robot=r,
@@ -475,3 +485,116 @@ def install_stop_signals(sim: RobotSim) -> None:
     """SIGINT and SIGTERM end the stand-in's loop (its end record is still written)."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: sim.request_stop(signal.Signals(signum).name))
+
+
+# ------------------------------------------------------------- rehearsal helpers
+
+
+def free_udp_ports(n: int) -> list[int]:
+    """``n`` UDP ports free on 127.0.0.1 now (bound and released at once)."""
+    socks = []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def rehearsal_rig(
+    folder: Path, scenario: str = "demo", key: str | None = None, **live: Any
+) -> Path:
+    """A rig config on free loopback ports with a fresh key, written into ``folder``
+    (``rig.yaml`` and ``rig.key``); ``live`` overrides its timing."""
+    import yaml
+
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "rig.key").write_text((key or secrets.token_hex(32)) + "\n")
+    cam, p1, p2 = free_udp_ports(3)
+    cfg = {
+        "schema_version": 1,
+        "name": "rehearsal",
+        "scenario": scenario,
+        "key_file": "rig.key",
+        "link": {
+            "kind": "udp",
+            "robots": [
+                {"id": 1, "host": "127.0.0.1", "port": p1},
+                {"id": 2, "host": "127.0.0.1", "port": p2},
+            ],
+        },
+        "camera": {"kind": "robot-sim", "host": "127.0.0.1", "port": cam},
+        "live": {"handshake_timeout": 3.0, **live},
+    }
+    path = folder / "rig.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def read_events(path: Path, kind: str | None = None) -> list[dict[str, Any]]:
+    """The events of a robot-sim events file (a torn last line ends it)."""
+    out: list[dict[str, Any]] = []
+    if not path.exists():
+        return out
+    for line in path.read_text().splitlines():
+        try:
+            e = json.loads(line)
+        except json.JSONDecodeError:
+            break
+        if kind is None or e.get("event") == kind:
+            out.append(e)
+    return out
+
+
+class StandInProcess:
+    """``tubeherd robot-sim CONFIG`` in a subprocess, bounded by ``duration`` s; ready
+    when its ``ready`` event is written. :meth:`stop` ends it (SIGTERM) and returns its
+    ``end`` record."""
+
+    def __init__(self, config: Path, events: Path, duration: float, *args: str) -> None:
+        import subprocess
+        import sys
+
+        self.events_path = events
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "tubeherd.cli",
+                "robot-sim",
+                str(config),
+                "--quiet",
+                "--duration",
+                str(duration),
+                "--events",
+                str(events),
+                *args,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        end = time.monotonic() + 60
+        pause = threading.Event()
+        while time.monotonic() < end and self.proc.poll() is None and not self.events("ready"):
+            pause.wait(0.05)
+        if not self.events("ready"):
+            self.proc.kill()
+            err = self.proc.communicate(timeout=10)[1]
+            raise RuntimeError(f"robot-sim did not start: {err.strip()[-500:]}")
+
+    def events(self, kind: str | None = None) -> list[dict[str, Any]]:
+        return read_events(self.events_path, kind)
+
+    def stop(self) -> dict[str, Any]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=30)
+        ends = self.events("end")
+        if not ends:
+            raise RuntimeError(
+                f"robot-sim ended without its end record: {self.proc.stderr.read()[-500:]}"
+            )
+        return ends[-1]
