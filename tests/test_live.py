@@ -294,3 +294,34 @@ def test_a_key_that_does_not_match_is_named(tmp_path, capsys):
     err = capsys.readouterr().err
     assert f"the key in {tmp_path / 'rig.key'} does not match the robot's key" in err
     assert end["counters"]["1"]["accepted"] == 0 and end["counters"]["1"]["unauthenticated"] > 0
+
+
+def test_robot_sim_serves_both_robots_on_one_serial_radio(tmp_path):
+    """robot-sim on a pseudo-terminal (as a USB radio), the host's SerialLink through
+    pyserial: the handshake, commands that move both robots, their stop."""
+    pytest.importorskip("serial")
+    from tubeherd.plants.hardware.links import SerialLink
+
+    rig = make_rig(tmp_path)
+    sim = StandIn(rig, tmp_path, 20, "--serial-pty")
+    path = sim.events("ready")[0]["serial"]
+    key = bytes.fromhex((tmp_path / "rig.key").read_text().strip())
+    link = SerialLink(key, (1, 2), path)
+    try:
+        link.open(3.0)
+        for k in range(10):
+            if k:
+                time.sleep(0.05)
+            link.send(1, 0.1, 0.0)
+            link.send(2, 0.1, 0.0)
+        wait_for(lambda: {e["robot"] for e in sim.events("moving")} == {1, 2}, 5, "both moving")
+        link.stop_all()
+        time.sleep(0.4)
+    finally:
+        link.close()
+    end = sim.stop()
+    assert {e["robot"] for e in sim.events("stop")} == {1, 2}
+    for r in ("1", "2"):
+        assert end["counters"][r]["accepted"] >= 10
+        assert end["counters"][r]["foreign"] == 0  # each frame went to its robot only
+    assert max(end["speeds"]) < 0.005

@@ -120,7 +120,7 @@ class PacketLink:
         self._hellos: set[int] = set()
         self._refused: dict[int, int] = dict.fromkeys(self.robots, 0)
         self._nacked: dict[int, int] = dict.fromkeys(self.robots, 0)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # a signal handler may send while main sends
         self.stats = LinkStats()
 
     # ------------------------------------------------------------- transport

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import os
 import selectors
+import signal
 import threading
 import time
 from collections import deque
@@ -161,7 +162,6 @@ class RigPlant:
         self._thread: threading.Thread | None = None
         self._closing = False
         self._fault: PlantFault | None = None
-        self._interrupt: str | None = None
         self._k = 0  # the runner's period
         self._period = -1  # the clock's period
         self._t0 = 0.0
@@ -282,10 +282,15 @@ class RigPlant:
         return None
 
     def interrupt(self, why: str) -> None:
-        """Stop the robots and end the mission (called from a signal handler)."""
+        """End the mission as interrupted (called from a signal handler: it sends
+        nothing itself; the clock thread, woken through ``wakeup_fd``, stops the robots
+        at once, and keeps sending stops every period)."""
         with self._cv:
-            self._interrupt = self._interrupt or why
-        self._fail(PlantFault(f"interrupted ({why}): both robots stopped", "interrupted"))
+            if self._fault is None:
+                self._fault = PlantFault(f"interrupted ({why}): both robots stopped", "interrupted")
+                self._current = np.zeros(4)
+                self._plan.clear()
+            self._cv.notify_all()
 
     def close(self) -> None:
         """Stop both robots (three stops each) and the clock; close the link and camera."""
@@ -438,11 +443,14 @@ class RigPlant:
                 for key, _ in sel.select(wait):
                     if key.data == "signal":
                         try:
-                            os.read(key.fd, 64)
+                            got = os.read(key.fd, 64)
                         except OSError:
-                            pass
+                            got = b""
+                        known = signal.Signals._value2member_map_
+                        names = [signal.Signals(b).name for b in got if b in known]
+                        why = names[0] if names else "a signal"
                         self._fail(
-                            PlantFault("interrupted (signal): both robots stopped", "interrupted")
+                            PlantFault(f"interrupted ({why}): both robots stopped", "interrupted")
                         )
                 self.link.poll()
                 self.camera.poll()
