@@ -12,8 +12,6 @@ import os
 import secrets
 import signal
 import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,7 +20,7 @@ import yaml
 
 from tubeherd.cli import main
 from tubeherd.plants.hardware.links import UdpLink
-from tubeherd.plants.hardware.standin import StandInProcess, rehearsal_rig
+from tubeherd.plants.hardware.standin import StandInProcess, live_args, rehearsal_rig, spawn_live
 from tubeherd.runner import read_log
 
 pytestmark = pytest.mark.slow
@@ -55,26 +53,6 @@ def StandIn(rig: Path, tmp: Path, duration: float = 60, *args: str, key_file=Non
         cfg = tmp / "rig-other-key.yaml"
         cfg.write_text(yaml.safe_dump(data))
     return StandInProcess(cfg, tmp / f"events-{time.monotonic_ns()}.jsonl", duration, *args)
-
-
-def live_proc(rig: Path, out: Path, *args: str) -> subprocess.Popen:
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tubeherd.cli",
-            "live",
-            str(rig),
-            "--out",
-            str(out),
-            "--quiet",
-            "--no-figures",
-            *args,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
 
 
 def steps_logged(out: Path) -> int:
@@ -125,18 +103,7 @@ def test_live_demo_delivers_on_loopback_like_the_simulated_run(tmp_path):
     sim = StandIn(rig, tmp_path, duration=90)
     out = tmp_path / "live"
     try:
-        rc = main(
-            [
-                "live",
-                str(rig),
-                "--out",
-                str(out),
-                "--quiet",
-                "--no-figures",
-                "--set",
-                "simulation.time_limit=40",
-            ]
-        )
+        rc = main(live_args(rig, out, "--set", "simulation.time_limit=40"))
     finally:
         end = sim.stop()
     s = json.loads((out / "summary.json").read_text())
@@ -161,7 +128,7 @@ def _start_live(tmp_path, *sim_args):
     rig = make_rig(tmp_path)
     sim = StandIn(rig, tmp_path, 90, *sim_args)
     out = tmp_path / "live"
-    proc = live_proc(rig, out)
+    proc = spawn_live(rig, out)
     try:
         wait_for(
             lambda: {e["robot"] for e in sim.events("moving")} == {1, 2} and steps_logged(out) >= 8,
@@ -217,7 +184,7 @@ def test_a_stale_camera_stops_the_mission_with_its_reason(tmp_path):
     sim = StandIn(rig, tmp_path, 60, "--camera-stops-after", "6")
     out = tmp_path / "live"
     try:
-        rc = main(["live", str(rig), "--out", str(out), "--quiet", "--no-figures"])
+        rc = main(live_args(rig, out))
         time.sleep(0.5)  # the robots brake (the stand-in ends at once on SIGTERM)
     finally:
         end = sim.stop()

@@ -19,8 +19,6 @@ import argparse
 import os
 import signal
 import socket
-import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -76,27 +74,12 @@ def _live_run(folder: Path, seed: int, *sim_args: str) -> dict[str, Any]:
 
 
 def _kill_trial(folder: Path, seed: int) -> dict[str, Any]:
-    from tubeherd.plants.hardware.standin import StandInProcess, rehearsal_rig
+    from tubeherd.plants.hardware.standin import StandInProcess, rehearsal_rig, spawn_live
 
     rig = rehearsal_rig(folder)
     sim = StandInProcess(rig, folder / "events.jsonl", 120, "--seed", str(seed))
     out = folder / "live"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tubeherd.cli",
-            "live",
-            str(rig),
-            "--out",
-            str(out),
-            "--quiet",
-            "--no-figures",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = spawn_live(rig, out)
     try:
         end = time.monotonic() + 60
         while time.monotonic() < end:

@@ -598,3 +598,21 @@ class StandInProcess:
                 f"robot-sim ended without its end record: {self.proc.stderr.read()[-500:]}"
             )
         return ends[-1]
+
+
+def live_args(config: Path, out: Path, *extra: str) -> list[str]:
+    """The command line of a quiet ``tubeherd live`` run without figures."""
+    return ["live", str(config), "--out", str(out), "--quiet", "--no-figures", *extra]
+
+
+def spawn_live(config: Path, out: Path, *extra: str) -> Any:
+    """``tubeherd live`` in a subprocess (stderr piped), to be interrupted or killed."""
+    import subprocess
+    import sys
+
+    return subprocess.Popen(
+        [sys.executable, "-m", "tubeherd.cli", *live_args(config, out, *extra)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
