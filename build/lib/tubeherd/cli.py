@@ -242,7 +242,11 @@ def _print_summary(s: dict) -> None:
         print(
             f"  enveloping: ||p_v - p_t|| {e['final_distance_m']:.3f} m, theta "
             f"{e['final_theta_rad']:.3f} rad, min object clearance "
-            f"{e['min_object_clearance_m']:.3f} m"
+            + (
+                "not known (no ground truth)"
+                if e["min_object_clearance_m"] is None
+                else f"{e['min_object_clearance_m']:.3f} m"
+            )
         )
     c = s["clearance"]
     fmt = lambda v: "none near" if v is None or v == float("inf") else f"{v:.3f} m"  # noqa: E731
@@ -394,8 +398,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.set_defaults(func=cmd_schema)
 
+    from tubeherd.plants.hardware.cli import add_commands as add_robot_commands
+
+    add_robot_commands(sub, overrides)
+
+    from tubeherd.bench import TARGETS
+
     q = sub.add_parser("bench", help="benchmarks that print figures")
-    q.add_argument("target", choices=["world", "estimation", "solver"])
+    q.add_argument("target", choices=list(TARGETS))
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--runs", type=int, default=5)
     q.add_argument("--seconds", type=float, default=15.0, help="simulated seconds a run")
