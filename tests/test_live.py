@@ -119,9 +119,13 @@ def test_live_demo_delivers_on_loopback_like_the_simulated_run(tmp_path):
     assert lv["link"]["refused"] == 0 and lv["robots"]["1"]["counters"]["accepted"] > 100
     rejected = {k: v for k, v in end["counters"]["1"].items() if k not in ("accepted",)}
     assert sum(rejected.values()) == 0, rejected
-    # The log is a run log like a simulated one: replay reads it.
+    # The log is a run log like a simulated one: replay draws it.
     header, steps, last = read_log(out / "run.jsonl")
     assert last is not None and last["summary"]["outcome"] == "delivered" and len(steps) > 30
+    assert main(["replay", str(out)]) == 0
+    assert all(
+        (out / f).stat().st_size > 1000 for f in ("snapshots.png", "timeseries.png", "run.gif")
+    )
 
 
 def _start_live(tmp_path, *sim_args):
