@@ -30,6 +30,7 @@ class Served:
     """Two robot endpoints and a camera on loopback, served by a thread (at most 20 s)."""
 
     def __init__(self, obs):
+        self.answer = True
         self.eps = {r: RobotEndpoint(r, KEY, 500 + r, RobotLimits(v_max=1.0)) for r in (1, 2)}
         self.received: list[tuple[int, float, float]] = []  # robot, host send time, v
         self.socks = {}
@@ -61,7 +62,7 @@ class Served:
                 if verdict is Reject.ACCEPTED:
                     c = decode_command(packet)
                     self.received.append((r, c.send_time_us * 1e-6, c.v))
-                if reply is not None:
+                if reply is not None and self.answer:
                     s.sendto(reply, addr)
             now = time.monotonic()
             if sub is not None and now >= next_frame:
@@ -120,9 +121,7 @@ def test_overrunning_solves_never_delay_a_period():
     with World(sc) as w:
         obs = w.reset(0)
     served = Served(obs)
-    link = UdpLink(KEY, {1: served.addr("1"), 2: served.addr("2")})
-    camera = StandInCamera(KEY, served.addr("cam"), sc)
-    plant = RigPlant(link, camera, control_period=T, limits=CommandLimits(1.0, 1.0))
+    plant = _rig(served, sc)
     try:
         with plant:
             result = run_mission(sc, plant=plant, stages=[PlanAhead(SlowPlanner(), plant)])
@@ -152,3 +151,65 @@ def test_overrunning_solves_never_delay_a_period():
     assert lv["answers_late"] >= periods // 4 - 1  # every solve's own answer came late
     assert lv["plan_inputs_sent_at_tick"] >= periods - periods // 4 - 3
     assert lv["missed_periods"] <= 1  # a loaded machine may starve one tick
+
+
+class Failing(SlowPlanner):
+    """Plans quickly, then raises at its sixth step."""
+
+    def step(self, obs):
+        if self.k == 5:
+            raise ZeroDivisionError("a bug")
+        self.plan, self.idx = [0.05] * 8, 0
+        self.k += 1
+        return Command.of(0.05, 0.0, 0.05, 0.0)
+
+
+def _rig(served, sc, **kw):
+    link = UdpLink(KEY, {1: served.addr("1"), 2: served.addr("2")})
+    camera = StandInCamera(KEY, served.addr("cam"), sc)
+    return RigPlant(link, camera, control_period=T, limits=CommandLimits(1.0, 1.0), **kw)
+
+
+@pytest.mark.slow
+def test_an_exception_of_the_controller_stops_both_robots_and_is_the_reason():
+    from tubeherd.plants.sim import World
+
+    sc = load_scenario("demo", ["simulation.time_limit=4"])
+    with World(sc) as w:
+        served = Served(w.reset(0))
+    plant = _rig(served, sc)
+    try:
+        with plant:
+            s = run_mission(sc, plant=plant, stages=[PlanAhead(Failing(), plant)]).summary
+        time.sleep(0.05)
+    finally:
+        served.close()
+    assert s["outcome"] == "controller_error"
+    assert "raised ZeroDivisionError: a bug at test_rig_clock.py:" in s["reason"]
+    for r in (1, 2):
+        assert served.eps[r].target == (0.0, 0.0)  # the last command it accepted was a stop
+        assert served.eps[r].counters.values["accepted"] > 5
+
+
+@pytest.mark.slow
+def test_a_robot_that_falls_silent_stops_the_mission():
+    from tubeherd.plants.sim import World
+
+    sc = load_scenario("demo", ["simulation.time_limit=6"])
+    with World(sc) as w:
+        served = Served(w.reset(0))
+    plant = _rig(served, sc, silence_timeout=0.4)
+    stage = SlowPlanner()
+    try:
+        with plant:
+            timer = threading.Timer(1.5, lambda: setattr(served, "answer", False))
+            timer.start()
+            s = run_mission(sc, plant=plant, stages=[PlanAhead(stage, plant)]).summary
+            timer.join()
+    finally:
+        served.close()
+    assert s["outcome"] == "robot_silent"
+    assert "robot 1 at 127.0.0.1:" in s["reason"] and "(limit 0.4 s)" in s["reason"]
+    t_end = s["times"]["total_s"]
+    assert 1.5 + 0.4 - 0.2 <= t_end <= 1.5 + 0.4 + 0.5  # silent at 1.5 s, limit 0.4 s
+    assert served.eps[1].target == (0.0, 0.0)

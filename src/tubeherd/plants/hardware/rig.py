@@ -31,6 +31,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -359,6 +360,10 @@ class RigPlant:
         self._last_send = self.clock()
         return u
 
+    def fail(self, fault: PlantFault) -> None:
+        """End the mission with ``fault``: both robots get a stop at once."""
+        self._fail(fault)
+
     def _fail(self, fault: PlantFault) -> None:
         with self._cv:
             if self._fault is None:
@@ -489,8 +494,9 @@ class PlanAhead:
     """A stage controller that hands its answer and its plan to a :class:`RigPlant`
     after every step: the answer goes out at once, the inputs for the coming periods
     on time while a later solve runs, and the step's solve time is kept for the
-    latency's part beyond the solve. Everything else is the inner
-    controller's. A controller without ``planned_inputs()`` publishes nothing (the
+    latency's part beyond the solve. An exception of the inner controller stops both
+    robots and ends the mission as ``controller_error`` (its type, message and place as
+    the reason). Everything else is the inner controller's. A controller without ``planned_inputs()`` publishes nothing (the
     plant then sends a stop while it waits)."""
 
     def __init__(self, inner: Any, plant: RigPlant) -> None:
@@ -509,7 +515,19 @@ class PlanAhead:
         self.inner.reset()
 
     def step(self, obs: Observation) -> Command:
-        u = self.inner.step(obs)
+        try:
+            u = self.inner.step(obs)
+        except Exception as e:  # noqa: BLE001 - on the rig an exception is a fault like any
+            tb = e.__traceback__
+            while tb is not None and tb.tb_next is not None:
+                tb = tb.tb_next
+            where = f" at {Path(tb.tb_frame.f_code.co_filename).name}:{tb.tb_lineno}" if tb else ""
+            fault = PlantFault(
+                f"the {self.name} controller raised {type(e).__name__}: {e}{where}; both robots stopped",
+                "controller_error",
+            )
+            self.plant.fail(fault)
+            raise fault from e
         rec = self.inner.last
         solve = sum(a.solve_time for a in getattr(rec, "attempts", ()) or ())
         planned = getattr(self.inner, "planned_inputs", None)

@@ -15,15 +15,15 @@ INTERRUPTED = 130
 def cmd_live(args: argparse.Namespace) -> int:
     """Run the rig's mission live: 0 delivered, 1 failed (a fault included), 2 bad input,
     130 interrupted."""
-    from tubeherd.cli import _out_dir, _print_summary, _progress
+    from tubeherd.console import Progress, out_dir, print_summary
     from tubeherd.plants.hardware.config import load_rig
     from tubeherd.plants.hardware.live import rig_scenario, run_live
     from tubeherd.runner import LOG_NAME, SUMMARY_NAME
 
     cfg = load_rig(args.config)
     sc = rig_scenario(cfg, args.set or ())  # checked before anything is written
-    out = _out_dir(Path(args.out) if args.out else Path("out") / "live" / sc.name)
-    with _progress(args.quiet, sc.simulation.time_limit) as progress:
+    out = out_dir(Path(args.out) if args.out else Path("out") / "live" / sc.name)
+    with Progress(args.quiet, sc.simulation.time_limit) as progress:
         result = run_live(
             cfg, out_dir=out, seed=args.seed, overrides=args.set or (), progress=progress
         )
@@ -34,7 +34,7 @@ def cmd_live(args: argparse.Namespace) -> int:
 
         figures = make_figures(out / LOG_NAME, out)
     if not args.quiet:
-        _print_summary(s)
+        print_summary(s)
         lv = s.get("live", {})
         lat = lv.get("latency_beyond_solve_ms", {})
         if lat.get("p95") is not None:
