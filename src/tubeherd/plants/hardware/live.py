@@ -157,8 +157,8 @@ def run_live(
             plant.connect()
             stages = default_stages(scenario)
             handler.plant = plant
-            if handler.pending:
-                raise InputError(f"interrupted ({handler.pending}) before the mission started")
+            if handler.pending:  # nothing moved yet: the robots had hellos only
+                raise KeyboardInterrupt
             # The clock thread wakes within 1 ms of its tick even while the controller's
             # Python code holds the interpreter (the default switch interval is 5 ms).
             sys.setswitchinterval(0.001)
