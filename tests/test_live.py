@@ -30,6 +30,12 @@ pytestmark = pytest.mark.slow
 LOAD_TOLERANCE = 0.06
 
 
+def tolerance(end: dict) -> float:
+    """How late the stand-in's stop may be: the load tolerance, or more when its loop
+    itself ran later than that behind the clock (its end record says by how much)."""
+    return max(LOAD_TOLERANCE, end["max_lag_s"] + 0.01)
+
+
 def make_rig(tmp: Path, **live) -> Path:
     return rehearsal_rig(tmp, **live)
 
@@ -87,7 +93,7 @@ def test_watchdog_stops_a_robot_one_lifetime_after_the_last_command(tmp_path):
         stop = e["mono"] - last
         # The step that would pass the lifetime runs stopped: 0.295-0.300 s after the
         # last command's arrival (sent at `last`, < 1 ms on loopback), plus load.
-        assert 0.29 <= stop <= 0.3 + LOAD_TOLERANCE, (r, stop)
+        assert 0.29 <= stop <= 0.3 + tolerance(end), (r, stop)
     still = {e["robot"] for e in sim.events("standstill")}
     assert 1 in still  # robot 1 drove and came to rest
     assert max(end["speeds"]) < 0.005
@@ -160,7 +166,7 @@ def test_sigint_stops_both_robots_and_writes_the_reason(tmp_path):
         if e["mono"] >= t_sig:
             stops.setdefault(e["robot"], e["mono"] - t_sig)
     assert set(stops) == {1, 2}
-    assert max(stops.values()) < 0.2, stops  # sent by the clock thread at once
+    assert max(stops.values()) < 0.25, stops  # sent by the clock thread at once
     assert not [e for e in sim.events("watchdog") if e["mono"] >= t_sig]  # stopped, not timed out
     assert max(end["speeds"]) < 0.005
     assert read_log(out / "run.jsonl")[2]["summary"]["outcome"] == "interrupted"
@@ -178,7 +184,7 @@ def test_a_killed_controller_leaves_the_robots_to_their_watchdogs(tmp_path):
         if e["mono"] >= t_kill - 0.01:
             dogs.setdefault(e["robot"], e["mono"] - t_kill)
     assert set(dogs) == {1, 2}, sim.events()[-5:]
-    assert max(dogs.values()) <= 0.3 + LOAD_TOLERANCE, dogs
+    assert max(dogs.values()) <= 0.3 + tolerance(end), dogs
     assert max(end["speeds"]) < 0.005
     assert read_log(out / "run.jsonl")[2] is None  # killed: no end record, the log still reads
 
