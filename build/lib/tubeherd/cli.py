@@ -15,9 +15,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tubeherd import __version__
-from tubeherd.console import Progress as _progress
-from tubeherd.console import out_dir as _out_dir
-from tubeherd.console import print_summary as _print_summary
 from tubeherd.errors import InputError, ScenarioError
 
 #: The default mission (a scenario shipped with tubeherd).
@@ -55,6 +52,15 @@ def _load(path: str, overrides: Sequence[str] = ()):  # noqa: ANN202
     from tubeherd.scenario import load_scenario
 
     return load_scenario(path, overrides)
+
+
+def _out_dir(path: str | Path, flag: str = "--out") -> Path:
+    """An output folder that can be made: neither it nor any existing parent is a file."""
+    p = Path(path)
+    for q in (p, *p.parents):
+        if q.exists() and not q.is_dir():
+            raise InputError(f"{flag} {path}: {q} is a file, not a folder")
+    return p
 
 
 def _out_path(path: str | Path, suffixes: tuple[str, ...]) -> Path:
@@ -197,6 +203,58 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+class _progress:
+    """A rich progress bar of simulated time, labelled with the stage."""
+
+    def __init__(self, quiet: bool, total: float):
+        self.quiet, self.total = quiet, total
+
+    def __enter__(self):  # noqa: ANN204
+        if self.quiet:
+            return None
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self._p = Progress(
+            TextColumn("{task.description:>10}"),
+            BarColumn(),
+            TextColumn("{task.completed:6.1f} / {task.total:.0f} s simulated"),
+            TimeElapsedColumn(),
+            transient=True,
+        )
+        self._p.start()
+        self._task = self._p.add_task("envelop", total=self.total)
+        return lambda stage, t: self._p.update(self._task, completed=t, description=stage)
+
+    def __exit__(self, *exc: object) -> None:
+        if not self.quiet:
+            self._p.stop()
+
+
+def _print_summary(s: dict) -> None:
+    t, sol = s["times"], s["solver"]
+    print(f"{s['scenario']}: {s['outcome']} ({s['reason']})")
+    print(
+        f"  times: envelop {t['envelop_s']:.1f} s, transport {t['transport_s']:.1f} s, "
+        f"total {t['total_s']:.1f} s simulated in {t['wall_s']:.1f} s"
+    )
+    e = s["envelop"]
+    if e["final_distance_m"] is not None:
+        print(
+            f"  enveloping: ||p_v - p_t|| {e['final_distance_m']:.3f} m, theta "
+            f"{e['final_theta_rad']:.3f} rad, min object clearance "
+            f"{e['min_object_clearance_m']:.3f} m"
+        )
+    c = s["clearance"]
+    fmt = lambda v: "none near" if v is None or v == float("inf") else f"{v:.3f} m"  # noqa: E731
+    print(f"  clearance: obstacles {fmt(c['min_obstacle_m'])}, walls {fmt(c['min_wall_m'])}")
+    if sol["n_solves"]:
+        print(
+            f"  solver: {sol['n_solves']} solves, median {sol['median_ms']:.1f} ms, "
+            f"p95 {sol['p95_ms']:.1f} ms, max {sol['max_ms']:.1f} ms, "
+            f"{sol['failures']} failures, {sol['fallbacks']} fallbacks"
+        )
+
+
 def cmd_reproduce(args: argparse.Namespace) -> int:
     """Rerun the paper's experiments; write report.md and results.json."""
     from tubeherd.reproduce import jobs_for, reproduce
@@ -336,14 +394,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.set_defaults(func=cmd_schema)
 
-    from tubeherd.plants.hardware.cli import add_commands as add_robot_commands
-
-    add_robot_commands(sub, overrides)
-
-    from tubeherd.bench import TARGETS
-
     q = sub.add_parser("bench", help="benchmarks that print figures")
-    q.add_argument("target", choices=list(TARGETS))
+    q.add_argument("target", choices=["world", "estimation", "solver"])
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--runs", type=int, default=5)
     q.add_argument("--seconds", type=float, default=15.0, help="simulated seconds a run")

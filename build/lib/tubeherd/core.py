@@ -29,7 +29,6 @@ __all__ = [
     "Observation",
     "Perception",
     "Plant",
-    "PlantFault",
     "Rect",
     "Stage",
     "StageController",
@@ -242,19 +241,6 @@ class Stage(StrEnum):
 
     ENVELOP = "envelop"
     TRANSPORT = "transport"
-
-
-class PlantFault(RuntimeError):
-    """A plant that can no longer go on (the simulation diverged, a robot went silent,
-    the camera's view went stale, the operator interrupted): the runner ends the mission
-    with ``outcome`` and the message as its reason, and writes the log and summary."""
-
-    outcome = "plant_fault"
-
-    def __init__(self, message: str, outcome: str | None = None) -> None:
-        super().__init__(message)
-        if outcome is not None:
-            self.outcome = outcome
 
 
 #: What a plant's sensor gives: an :class:`Observation` for the simulator's ideal

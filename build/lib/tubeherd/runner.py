@@ -39,11 +39,11 @@ from tubeherd.core import (
     Observation,
     Perception,
     Plant,
-    PlantFault,
     Stage,
     StageController,
 )
 from tubeherd.plants import make_plant
+from tubeherd.plants.sim import SimulationDiverged
 from tubeherd.scenario.schema import Scenario
 
 __all__ = [
@@ -394,8 +394,8 @@ def run_mission(
             if progress:
                 progress(stage, obs.t)
             obs = perception.perceive(plant.step(u))
-    except PlantFault as e:  # the simulation diverged, a robot went silent, ...
-        outcome, reason = e.outcome, str(e)
+    except SimulationDiverged as e:
+        outcome, reason = "simulation_diverged", str(e)
     finally:
         if own_plant:
             plant.close()
@@ -417,9 +417,6 @@ def run_mission(
         has_truth,
         time.perf_counter() - wall0,
     )
-    report = getattr(plant, "report", None)
-    if callable(report):  # a plant's own figures (a live plant's latency and periods)
-        summary.update(report())
     if log:
         log.write({"type": "end", "summary": summary})
         log.close()

@@ -59,11 +59,6 @@ class PlantWrapper:
     def close(self) -> None:
         self.plant.close()
 
-    def report(self) -> dict[str, Any]:
-        """The inner plant's own figures for the summary (none by default)."""
-        inner = getattr(self.plant, "report", None)
-        return inner() if callable(inner) else {}
-
     def __enter__(self) -> PlantWrapper:
         return self
 

@@ -295,16 +295,6 @@ class MPCController:
         self._attempts = []
         return Command(u)
 
-    def planned_inputs(self) -> np.ndarray:
-        """The inputs the plan holds for the periods after the last step's, next first,
-        as far as the plan is trusted (2 N_s periods from its solve, as in the fallback
-        chain); (0, 4) without a plan. A live loop sends these on time while a solve
-        runs late."""
-        if self._plan is None:
-            return np.zeros((0, 4))
-        end = min(len(self._plan.inputs), 2 * self.N_s)
-        return np.array(self._plan.inputs[self._plan_index : end], dtype=float).reshape(-1, 4)
-
     def _plan_ahead(self, name: str) -> np.ndarray | None:
         """The current plan's prediction (``markers`` or ``p_t``) for the next period."""
         seq = None if self._plan is None else getattr(self._plan, name)

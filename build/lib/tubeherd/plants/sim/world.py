@@ -16,7 +16,7 @@ import math
 import mujoco
 import numpy as np
 
-from tubeherd.core import PAIRS, Command, GroundTruth, Observation, PlantFault
+from tubeherd.core import PAIRS, Command, GroundTruth, Observation
 from tubeherd.model.geometry import polyline_polygon_distance
 from tubeherd.model.kinematics import arc_tube_markers
 from tubeherd.plants.sim.mjcf import build, node_damping
@@ -26,10 +26,8 @@ from tubeherd.scenario.schema import Scenario
 __all__ = ["PAIRS", "GroundTruth", "SimulationDiverged", "World"]
 
 
-class SimulationDiverged(PlantFault):
+class SimulationDiverged(RuntimeError):
     """MuJoCo reported instability (its warning counters rose or the state is not finite)."""
-
-    outcome = "simulation_diverged"
 
 
 class World:
