@@ -54,6 +54,7 @@ __all__ = [
     "RunLog",
     "Supervisor",
     "Transition",
+    "mission_end",
     "read_log",
     "run_mission",
 ]
@@ -110,9 +111,38 @@ class Supervisor:
                 self._go(obs.t, str(target), why)
         return self.stage
 
+    def advance(self, obs: Observation, controllers: Mapping[str, StageController]) -> str:
+        """:meth:`update`, then :meth:`~StageController.reset` the controller of a stage
+        just entered; returns the stage now (or DONE). The step of the closed loop that
+        :func:`run_mission` and the Gymnasium environment share."""
+        before = self.stage
+        stage = self.update(obs, controllers)
+        if stage != before and stage in controllers:
+            controllers[stage].reset()
+        return stage
+
     def _go(self, t: float, target: str, reason: str) -> None:
         self.transitions.append(Transition(t, self.stage, target, reason))
         self.stage = target
+
+
+def mission_end(
+    sup: Supervisor,
+    controllers: Sequence[StageController],
+    obs: Observation,
+    truth: GroundTruth | None,
+    time_limit: float,
+) -> tuple[str, str] | None:
+    """``(outcome, reason)`` when the run ends at ``obs`` (after :meth:`Supervisor.advance`),
+    else None: the last stage done, then the time limit, then a collision, in that order."""
+    if sup.stage == DONE:
+        return controllers[-1].outcome, sup.transitions[-1].reason
+    if obs.t >= time_limit:
+        return "timeout", f"time limit {time_limit} s reached"
+    hit = [k for k in COLLISIONS if truth is not None and truth.contacts[k]]
+    if hit:
+        return "collision", f"contact {', '.join(hit)} at t = {obs.t:.2f} s"
+    return None
 
 
 @dataclass
@@ -181,7 +211,12 @@ class RunLog:
         self._f: TextIO = path.open("w")
 
     def write(self, record: dict[str, Any]) -> None:
-        self._f.write(json.dumps(_jsonable(record), separators=(",", ":")) + "\n")
+        """Write one record (numpy arrays and non-finite floats are converted)."""
+        self.write_json(_jsonable(record))
+
+    def write_json(self, record: dict[str, Any]) -> None:
+        """Write one record that holds only JSON types."""
+        self._f.write(json.dumps(record, separators=(",", ":")) + "\n")
         self._f.flush()
 
     def close(self) -> None:
@@ -297,6 +332,7 @@ def run_mission(
     until: str | None = None,
     progress: Callable[[str, float], None] | None = None,
     scenario_path: str = "",
+    observer: Callable[[dict[str, Any]], None] | None = None,
 ) -> MissionResult:
     """Run one mission in closed loop; return its summary (see the README).
 
@@ -321,6 +357,9 @@ def run_mission(
         ``progress(stage, t)`` after every control period.
     scenario_path : str
         The scenario's file, for the log and the summary.
+    observer : callable, optional
+        ``observer(record)`` with every record of the run log (header, steps, end) as it
+        is made, JSON-ready, with or without ``out_dir`` (the live view is one).
     """
     wall0 = time.perf_counter()
     sim = scenario.simulation
@@ -343,7 +382,9 @@ def run_mission(
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
         log = RunLog(out_dir / LOG_NAME)
-        log.write(
+    records = _Records(log, observer)
+    if records:
+        records.write(
             {
                 "type": "header",
                 "version": __version__,
@@ -367,29 +408,19 @@ def run_mission(
             truth = plant.truth()
             has_truth &= truth is not None
             stage_before = sup.stage
-            stage = sup.update(obs, by_name)
-            if stage != stage_before and stage in by_name:
-                by_name[stage].reset()
+            stage = sup.advance(obs, by_name)
             pe_tube, pe_obj = _prediction_errors(prev_pred, obs, tally)
             tally.record(stage_before if stage == DONE else stage, obs, truth)
-            if stage == DONE:
-                outcome = controllers[-1].outcome
-                reason = sup.transitions[-1].reason
-                _log_step(log, obs, stage, None, None, truth, pe_tube, pe_obj)
-                break
-            if obs.t >= sim.time_limit:
-                _log_step(log, obs, stage, None, None, truth, pe_tube, pe_obj)
-                break
-            hit = [k for k in COLLISIONS if truth is not None and truth.contacts[k]]
-            if hit:
-                outcome, reason = "collision", f"contact {', '.join(hit)} at t = {obs.t:.2f} s"
-                _log_step(log, obs, stage, None, None, truth, pe_tube, pe_obj)
+            end = mission_end(sup, controllers, obs, truth, sim.time_limit)
+            if end is not None:
+                outcome, reason = end
+                _log_step(records, obs, stage, None, None, truth, pe_tube, pe_obj)
                 break
             ctrl = by_name[stage]
             u = ctrl.step(obs)
             rec = ctrl.last
             tally.elapse(stage, period)
-            _log_step(log, obs, stage, u, rec, truth, pe_tube, pe_obj)
+            _log_step(records, obs, stage, u, rec, truth, pe_tube, pe_obj)
             prev_pred = getattr(rec, "predicted", None)
             if progress:
                 progress(stage, obs.t)
@@ -417,8 +448,9 @@ def run_mission(
         has_truth,
         time.perf_counter() - wall0,
     )
+    if records:
+        records.write({"type": "end", "summary": summary})
     if log:
-        log.write({"type": "end", "summary": summary})
         log.close()
         (out_dir / SUMMARY_NAME).write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
     return MissionResult(summary=summary, log_path=log.path if log else None)
@@ -443,8 +475,28 @@ def _prediction_errors(
     return None, e_obj
 
 
-def _log_step(log: RunLog | None, obs, stage, u, rec, truth, pe_tube, pe_obj) -> None:  # noqa: ANN001
-    if log is None:
+class _Records:
+    """Where a run's records go: the run log and the observer, each optional; a record
+    is made JSON-ready once for both."""
+
+    def __init__(
+        self, log: RunLog | None, observer: Callable[[dict[str, Any]], None] | None
+    ) -> None:
+        self.log, self.observer = log, observer
+
+    def __bool__(self) -> bool:
+        return self.log is not None or self.observer is not None
+
+    def write(self, record: dict[str, Any]) -> None:
+        rec = _jsonable(record)
+        if self.log is not None:
+            self.log.write_json(rec)
+        if self.observer is not None:
+            self.observer(rec)
+
+
+def _log_step(log: _Records, obs, stage, u, rec, truth, pe_tube, pe_obj) -> None:  # noqa: ANN001
+    if not log:
         return
     r: dict[str, Any] = {"type": "step", "stage": stage, **observation_record(obs)}
     r["command"] = None if u is None else np.asarray(u)
@@ -490,6 +542,7 @@ def _log_step(log: RunLog | None, obs, stage, u, rec, truth, pe_tube, pe_obj) ->
     if truth is not None:
         r["truth"] = {
             "object_poses": truth.object_poses,
+            "tube_nodes": truth.tube_nodes,
             "tube_length": truth.tube_length,
             "clearance": truth.clearance,
             "contacts": truth.contacts,
