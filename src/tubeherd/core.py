@@ -217,7 +217,7 @@ class GroundTruth:
     Attributes:
         clearance: per pair category of ``PAIRS``, the smallest surface-to-surface
             distance in the plane now (m; 0 when touching or overlapping; inf when
-            there is nothing of that kind).
+            there is nothing of that kind); a simulator may compute it on first read.
         contacts: per pair category, whether there was a contact of that kind at any
             physics step since the previous control step.
         penetration: the deepest contact penetration since the previous control step
@@ -230,7 +230,7 @@ class GroundTruth:
     object_poses: np.ndarray
     tube_nodes: np.ndarray
     tube_length: float
-    clearance: dict[str, float]
+    clearance: Mapping[str, float]
     contacts: dict[str, bool]
     penetration: float
     robot_lateral_speed: np.ndarray

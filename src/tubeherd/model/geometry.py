@@ -8,6 +8,8 @@ the world frame (metres, radians) and depend on numpy only.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import ArrayLike
 
@@ -23,7 +25,25 @@ def _finite_points(points: ArrayLike) -> np.ndarray:
     return pts
 
 
-def _cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+def _unique_rows(pts: np.ndarray) -> np.ndarray:
+    """The distinct rows of an (n, 2) array sorted lexicographically: ``np.unique(pts,
+    axis=0)``, a few times faster on the small sets of the control loop."""
+    order = np.lexsort((pts[:, 1], pts[:, 0]))
+    s = pts[order]
+    keep = np.ones(len(s), dtype=bool)
+    keep[1:] = np.any(s[1:] != s[:-1], axis=1)
+    return s[keep]
+
+
+@functools.lru_cache(maxsize=64)
+def _order(n: int) -> np.ndarray:
+    """The fixed pseudo-random order of n points of :func:`minimum_enclosing_circle`."""
+    order = np.random.default_rng(0).permutation(n)
+    order.flags.writeable = False
+    return order
+
+
+def _cross(o: ArrayLike, a: ArrayLike, b: ArrayLike) -> float:
     """z-component of (a - o) x (b - o): positive when o -> a -> b turns left."""
     return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
 
@@ -73,12 +93,12 @@ def minimum_enclosing_circle(points: ArrayLike) -> tuple[np.ndarray, float]:
     ValueError
         If no row is finite.
     """
-    pts = np.unique(_finite_points(points), axis=0)
+    pts = _unique_rows(_finite_points(points))
     origin = pts.mean(axis=0)
     pts = pts - origin
     if len(pts) == 1:
         return origin.copy(), 0.0
-    pts = pts[np.random.default_rng(0).permutation(len(pts))]
+    pts = pts[_order(len(pts))]
     tol = 1e-10 * float(np.abs(pts).max() + np.abs(origin).max())
 
     def next_outside(start: int, stop: int, circle: tuple[np.ndarray, float]) -> int:
@@ -126,20 +146,21 @@ def convex_hull(points: ArrayLike) -> np.ndarray:
     ValueError
         If no row is finite.
     """
-    pts = np.unique(_finite_points(points), axis=0)  # sorted lexicographically
+    pts = _unique_rows(_finite_points(points))  # sorted lexicographically
     if len(pts) <= 2:
         return pts
     tol = 1e-12 * float(np.ptp(pts, axis=0).max()) ** 2
 
-    def chain(seq: np.ndarray) -> list[np.ndarray]:
-        out: list[np.ndarray] = []
+    def chain(seq: list[list[float]]) -> list[list[float]]:  # Python floats: same IEEE sums
+        out: list[list[float]] = []
         for p in seq:
             while len(out) >= 2 and _cross(out[-2], out[-1], p) <= tol:
                 out.pop()
             out.append(p)
         return out
 
-    lower, upper = chain(pts), chain(pts[::-1])
+    rows = pts.tolist()
+    lower, upper = chain(rows), chain(rows[::-1])
     return np.array(lower[:-1] + upper[:-1])
 
 

@@ -23,6 +23,7 @@ A failed solve never stops a run. The fallback chain, each case counted in
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -154,8 +155,23 @@ def inner_arena(scenario: Scenario) -> Rect:
 
 
 def object_circle(obs: Observation) -> tuple[np.ndarray, float]:
-    """p_t and r_t: centre and radius of the minimum enclosing circle of the objects."""
-    return minimum_enclosing_circle(obs.object_outline)
+    """p_t and r_t: centre and radius of the minimum enclosing circle of the objects.
+
+    The loop asks for it several times per observation (the stages' tests, the step, the
+    log): the last few observations' circles are kept (the centre is read-only)."""
+    hit = _CIRCLES.get(id(obs))
+    if hit is not None and hit[0]() is obs:
+        return hit[1]
+    p_t, r_t = minimum_enclosing_circle(obs.object_outline)
+    p_t.flags.writeable = False
+    if len(_CIRCLES) >= 8:
+        _CIRCLES.pop(next(iter(_CIRCLES)))
+    _CIRCLES[id(obs)] = (weakref.ref(obs), (p_t, r_t))
+    return p_t, r_t
+
+
+#: id(observation) -> (a weak reference to it, its circle): the cache of object_circle.
+_CIRCLES: dict[int, tuple[weakref.ref, tuple[np.ndarray, float]]] = {}
 
 
 def fill_markers(q: np.ndarray, chi: np.ndarray, fallback: np.ndarray | None) -> np.ndarray:

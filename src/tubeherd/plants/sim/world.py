@@ -12,6 +12,7 @@ latency and command limits other than the motors' are wrappers
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator, Mapping
 
 import mujoco
 import numpy as np
@@ -128,7 +129,7 @@ class World:
         for k, q in enumerate(self._node_q):
             d.qpos[q : q + 2] = nodes[k] - self._node_rest[k]
         mujoco.mj_forward(m, d)
-        self._warnings = np.array([w.number for w in d.warning])
+        self._warnings = np.array(d.warning.number)
         self._reset_step_stats()
         for _ in range(round(sc.simulation.settle_time / m.opt.timestep)):
             self._physics_step()
@@ -172,13 +173,14 @@ class World:
         )
 
     def truth(self) -> GroundTruth:
-        """Ground truth for evaluation (never for the controller)."""
+        """Ground truth for evaluation (never for the controller). The clearances are
+        computed on their first read, from the state of this call."""
         nodes = self.tube_nodes()
         robots = self.robot_poses()[:, :2]
         objects = [self._object_pieces_world(k) for k in range(len(self._objects))]
         obj_pieces = [p for pieces in objects for p in pieces]
         r_e, r_tube = self._robot_radius, self._tube_radius
-        arena = self.scenario.arena
+        arena, obstacles = self.scenario.arena, self._obstacles
 
         def clear(
             line: np.ndarray, pieces: list[np.ndarray] | tuple[np.ndarray, ...], r: float
@@ -198,14 +200,17 @@ class World:
             )
             return max(float(gaps.min()) - radius, 0.0)
 
-        clearance = {
-            "tube_object": clear(nodes, obj_pieces, r_tube),
-            "robot_object": min(clear(r[None], obj_pieces, r_e) for r in robots),
-            "tube_obstacle": clear(nodes, self._obstacles, r_tube),
-            "robot_obstacle": min(clear(r[None], self._obstacles, r_e) for r in robots),
-            "tube_wall": wall_clear(nodes, r_tube),
-            "robot_wall": wall_clear(robots, r_e),
-        }
+        def clearances() -> dict[str, float]:
+            return {
+                "tube_object": clear(nodes, obj_pieces, r_tube),
+                "robot_object": min(clear(r[None], obj_pieces, r_e) for r in robots),
+                "tube_obstacle": clear(nodes, obstacles, r_tube),
+                "robot_obstacle": min(clear(r[None], obstacles, r_e) for r in robots),
+                "tube_wall": wall_clear(nodes, r_tube),
+                "robot_wall": wall_clear(robots, r_e),
+            }
+
+        clearance = _Clearances(clearances)
         return GroundTruth(
             t=float(self.data.time),
             object_poses=np.array([self._object_pose(b) for b in self._objects]),
@@ -277,7 +282,7 @@ class World:
 
     def _check_divergence(self) -> None:
         d = self.data
-        counts = np.array([w.number for w in d.warning])
+        counts = np.array(d.warning.number)
         if np.any(counts > self._warnings) or not np.all(np.isfinite(d.qpos)):
             bad = [mujoco.mjtWarning(i).name for i in np.flatnonzero(counts > self._warnings)]
             self._warnings = counts
@@ -300,6 +305,32 @@ class World:
                 for k in set(pair[hit].tolist()):
                     self._contacts[PAIRS[k]] = True
                 self._penetration = max(self._penetration, float(-dist[hit].min()))
+
+
+class _Clearances(Mapping[str, float]):
+    """The clearances of PAIRS, computed on the first read of a value (a run reads them
+    every step; a Gymnasium episode, which needs only the contacts, never)."""
+
+    def __init__(self, compute: Callable[[], dict[str, float]]) -> None:
+        self._compute: Callable[[], dict[str, float]] | None = compute
+        self._values: dict[str, float] = {}
+
+    def _all(self) -> dict[str, float]:
+        if self._compute is not None:
+            self._values, self._compute = self._compute(), None
+        return self._values
+
+    def __getitem__(self, key: str) -> float:
+        return self._all()[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(PAIRS)
+
+    def __len__(self) -> int:
+        return len(PAIRS)
+
+    def __repr__(self) -> str:
+        return repr(self._all())
 
 
 # Contact categories as small integers, and the PAIRS index of each ordered pair.
