@@ -54,6 +54,7 @@ __all__ = [
     "draw_observation",
     "enclosing_circle",
     "scene_png",
+    "scene_image",
     "snapshot_figure",
     "timeseries_figure",
 ]
@@ -759,6 +760,21 @@ def scene_png(
         palette=palette,
     )
     return _save(fig, path, dpi)
+
+
+def scene_image(
+    obs: Observation,
+    *,
+    robot_radius: float,
+    title: str | None = None,
+    width_in: float = 6.4,
+    dpi: float = 80,
+) -> np.ndarray:
+    """One top view of ``obs`` as an (H, W, 3) uint8 array (a Gymnasium frame)."""
+    fig, ax = _scene_figure(obs.arena, width_in=width_in, dpi=dpi, top_in=0.45 if title else 0.15)
+    draw_observation(ax, obs, robot_radius=robot_radius, show_mec=True, title=title)
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
 
 SeriesValue = np.ndarray | Mapping[str, np.ndarray]
