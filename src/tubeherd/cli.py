@@ -156,6 +156,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Run one mission in simulation: exit 0 delivered (or enveloped with --until envelop),
     1 failed."""
     from tubeherd.runner import LOG_NAME, SUMMARY_NAME, run_mission
+    from tubeherd.viz.mcap_cli import live_observer
     from tubeherd.viz.report import make_figures
 
     overrides = list(args.set or ())
@@ -166,7 +167,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = _load(args.scenario, overrides)
     out = _run_dir(args.out, sc.name)
     until = None if args.until == "delivered" else args.until
-    with _progress(args.quiet, sc.simulation.time_limit) as progress:
+    with live_observer(args) as live, _progress(args.quiet, sc.simulation.time_limit) as progress:
         result = run_mission(
             sc,
             seed=args.seed,
@@ -174,6 +175,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             until=until,
             progress=progress,
             scenario_path=str(args.scenario),
+            observer=live,
         )
     s = result.summary
     figures = [] if args.no_figures else make_figures(out / LOG_NAME, out)
@@ -310,7 +312,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from tubeherd.avoidance import AVOIDANCE
+    from tubeherd.bench import TARGETS
     from tubeherd.control.mpc.backends import BACKENDS
+    from tubeherd.viz.mcap_cli import add_commands
 
     p = argparse.ArgumentParser(
         prog="tubeherd",
@@ -395,7 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_schema)
 
     q = sub.add_parser("bench", help="benchmarks that print figures")
-    q.add_argument("target", choices=["world", "estimation", "solver"])
+    q.add_argument("target", choices=TARGETS)
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--runs", type=int, default=5)
     q.add_argument("--seconds", type=float, default=15.0, help="simulated seconds a run")
@@ -412,6 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-scaling", action="store_true", help="solver: skip the scaling table and the floor"
     )
     q.set_defaults(func=cmd_bench)
+    add_commands(sub)  # export, run --live-view (tubeherd[foxglove])
     return p
 
 
