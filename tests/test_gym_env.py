@@ -244,3 +244,16 @@ def test_without_gymnasium_the_import_says_what_to_install():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode != 0
     assert "pip install 'tubeherd[gym]'" in out.stderr.strip().splitlines()[-1]
+
+
+def test_bench_gym_reports_its_figures():
+    """The benchmark's figures, on a tiny budget (no timing asserted)."""
+    from tubeherd.bench.gym import bench_gym
+
+    r = bench_gym(runs=1, seconds=0.6, quiet=True, export_run_s=1.5)
+    assert r["steps_per_run"] == 4
+    assert r["env_real_time_factor"] > 0 and r["world_real_time_factor"] > 0
+    assert set(r["vector_scaling"]) == {"sync", "async"}
+    assert 1.5 <= r["mcap_run_s"] <= 1.65 + 1e-9 and r["mcap_messages"] > 50
+    lv = r["live_view"]
+    assert lv["viewer"] and lv["runs"] == 1 and lv["messages_received"][0] > 300

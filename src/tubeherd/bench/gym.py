@@ -101,14 +101,15 @@ def _vector_rate(mode: str, steps: int) -> float:
         vec.close()
 
 
-def _long_log(folder: Path) -> Path:
-    """A 300 s run log of the demo: enveloping that never completes, the MPC planning."""
+def _long_log(folder: Path, seconds: float) -> Path:
+    """A run log of the demo ``seconds`` long: enveloping that never completes, the MPC
+    planning all the time."""
     from tubeherd.runner import run_mission
     from tubeherd.scenario import apply_overrides, parse_scenario, read_yaml, resolve_scenario
 
     data = apply_overrides(
         read_yaml(resolve_scenario("demo")),
-        ["controller.envelop.done_distance=1e-9", "simulation.time_limit=300"],
+        ["controller.envelop.done_distance=1e-9", f"simulation.time_limit={seconds}"],
     )
     run_mission(parse_scenario(data, "demo (300 s)"), out_dir=folder, until="envelop")
     return folder / "run.jsonl"
@@ -209,8 +210,11 @@ def _live_overhead(runs: int) -> dict[str, Any]:
     }
 
 
-def bench_gym(runs: int = 5, seconds: float = 15.0, quiet: bool = False) -> dict[str, Any]:
-    """The figures of the module; ``runs`` repetitions of ``seconds`` simulated each."""
+def bench_gym(
+    runs: int = 5, seconds: float = 15.0, quiet: bool = False, export_run_s: float = 300.0
+) -> dict[str, Any]:
+    """The figures of the module; ``runs`` repetitions of ``seconds`` simulated each, and
+    the export of a run ``export_run_s`` long."""
     import gymnasium as gym
 
     from tubeherd.plants import make_plant
@@ -236,7 +240,7 @@ def bench_gym(runs: int = 5, seconds: float = 15.0, quiet: bool = False) -> dict
 
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        log = _long_log(Path(tmp) / "long")
+        log = _long_log(Path(tmp) / "long", export_run_s)
         make_s = time.perf_counter() - t0
         times, report = [], None
         for _ in range(max(1, min(runs, 3))):
