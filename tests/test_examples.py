@@ -17,6 +17,7 @@ EXPECT = {
     "scenario_in_python.py": r"enveloped after [\d.]+ s: \|\|p_v - p_t\|\| 0\.0[0-2]\d m",
     "own_controller.py": r"fig8b with a proportional transport: delivered",
     "custom_avoidance.py": r"with the 'discs' term: enveloped in [\d.]+ s, closest approach to the cubes 0\.0[1-9]",
+    "gym_mpc_vs_random.py": r"MPC: delivered after [\d.]+ s, return 1\d\d\.\d\nrandom: (collision|timeout) after [\d.]+ s, return -\d+\.\d",
 }
 
 
