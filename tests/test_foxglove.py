@@ -4,19 +4,16 @@ client on loopback receiving the live channels during a short run."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import subprocess
 import sys
-import threading
-import time
 
 import pytest
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from PIL import Image
-from websockets.sync.client import connect
 
+from tubeherd.bench.gym import Viewer
 from tubeherd.cli import main
 from tubeherd.runner import read_log, run_mission
 from tubeherd.scenario import load_scenario
@@ -141,60 +138,10 @@ def test_bad_input_to_export_is_one_line_and_writes_nothing(demo_run, tmp_path, 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["torn.jsonl"]
 
 
-class _Client:
-    """A Foxglove WebSocket client on loopback, bounded in time: subscribes to every
-    advertised channel and counts what arrives per topic."""
-
-    def __init__(self, url: str) -> None:
-        self._exit = contextlib.ExitStack()
-        self.ws = self._exit.enter_context(
-            connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=5, close_timeout=2)
-        )
-        self.topics: dict[int, str] = {}
-        deadline = time.monotonic() + 5
-        while len(self.topics) < 9 and time.monotonic() < deadline:
-            msg = json.loads(self.ws.recv(timeout=2))
-            if msg["op"] == "advertise":
-                self.topics.update({c["id"]: c["topic"] for c in msg["channels"]})
-        self.subs = {i: cid for i, cid in enumerate(self.topics, start=1)}
-        subscribe = [{"id": i, "channelId": c} for i, c in self.subs.items()]
-        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subscribe}))
-        self.counts: dict[str, int] = {}
-        self.times = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._receive, daemon=True)
-        self._thread.start()
-
-    def _receive(self) -> None:
-        deadline = time.monotonic() + 60
-        while not self._stop.is_set() and time.monotonic() < deadline:
-            try:
-                m = self.ws.recv(timeout=0.2)
-            except TimeoutError:
-                continue
-            except Exception:
-                return
-            if isinstance(m, bytes) and m[0] == 1:  # message data: op, subscription id, ...
-                topic = self.topics[self.subs[int.from_bytes(m[1:5], "little")]]
-                self.counts[topic] = self.counts.get(topic, 0) + 1
-            elif isinstance(m, bytes) and m[0] == 2:  # the server's time
-                self.times += 1
-
-    def wait_for(self, topic: str, n: int, timeout: float = 10.0) -> None:
-        deadline = time.monotonic() + timeout
-        while self.counts.get(topic, 0) < n and time.monotonic() < deadline:
-            time.sleep(0.05)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(5)
-        self._exit.close()
-
-
 def test_a_websocket_client_receives_the_live_channels_during_a_run(tmp_path):
     with LiveView(0) as view:
         assert view.url.startswith("ws://127.0.0.1:")
-        client = _Client(view.url)
+        client = Viewer(view.url)
         try:
             assert set(client.topics.values()) == SCENE | {"/camera/image"}
             assert view.wait_for_viewer(5)

@@ -115,48 +115,64 @@ def _long_log(folder: Path, seconds: float) -> Path:
     return folder / "run.jsonl"
 
 
-class _Viewer(threading.Thread):
-    """A Foxglove WebSocket client on loopback that subscribes to every channel and
-    counts the messages (bounded: it stops when told, or after ``limit`` s)."""
+class Viewer(threading.Thread):
+    """A Foxglove WebSocket client on loopback: it subscribes to every channel the live
+    view advertises and counts the messages per topic, and the server's time messages.
+    Bounded: it stops on :meth:`close` or after ``limit`` s."""
 
     def __init__(self, url: str, limit: float = 120.0) -> None:
         super().__init__(daemon=True)
         from websockets.sync.client import connect
 
+        from tubeherd.viz.scene3d import TOPICS
+
         self._exit = contextlib.ExitStack()
         self.ws = self._exit.enter_context(
             connect(url, subprotocols=["foxglove.sdk.v1"], open_timeout=5, close_timeout=2)
         )
-        self.received = 0
-        self.stop = threading.Event()
-        self.deadline = time.monotonic() + limit
-        channels: list[int] = []
-        while not channels:
+        self.topics: dict[int, str] = {}  # channel id -> topic
+        deadline = time.monotonic() + 5
+        while len(self.topics) < len(TOPICS) and time.monotonic() < deadline:
             msg = json.loads(self.ws.recv(timeout=5))
             if msg["op"] == "advertise":
-                channels = [c["id"] for c in msg["channels"]]
-        self.ws.send(
-            json.dumps(
-                {
-                    "op": "subscribe",
-                    "subscriptions": [{"id": i, "channelId": c} for i, c in enumerate(channels)],
-                }
-            )
-        )
+                self.topics.update({c["id"]: c["topic"] for c in msg["channels"]})
+        self._subs = dict(enumerate(self.topics, start=1))  # subscription id -> channel id
+        subscribe = [{"id": i, "channelId": c} for i, c in self._subs.items()]
+        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subscribe}))
+        self.counts: dict[str, int] = {}
+        self.times = 0
+        self._halt = threading.Event()
+        self._deadline = time.monotonic() + limit
+        self.start()
+
+    @property
+    def received(self) -> int:
+        """Messages received on the subscriptions."""
+        return sum(self.counts.values())
 
     def run(self) -> None:
-        while not self.stop.is_set() and time.monotonic() < self.deadline:
+        while not self._halt.is_set() and time.monotonic() < self._deadline:
             try:
                 m = self.ws.recv(timeout=0.2)
             except TimeoutError:
                 continue
             except Exception:
                 return
-            if isinstance(m, bytes) and m[:1] == b"\x01":  # a message of a subscription
-                self.received += 1
+            if isinstance(m, bytes) and m[:1] == b"\x01":  # message data: op, subscription, ...
+                topic = self.topics[self._subs[int.from_bytes(m[1:5], "little")]]
+                self.counts[topic] = self.counts.get(topic, 0) + 1
+            elif isinstance(m, bytes) and m[:1] == b"\x02":  # the server's time
+                self.times += 1
+
+    def wait_for(self, topic: str, n: int, timeout: float = 10.0) -> bool:
+        """Wait up to ``timeout`` s until ``n`` messages of ``topic`` have come."""
+        deadline = time.monotonic() + timeout
+        while self.counts.get(topic, 0) < n and time.monotonic() < deadline:
+            self._halt.wait(0.05)
+        return self.counts.get(topic, 0) >= n
 
     def close(self) -> None:
-        self.stop.set()
+        self._halt.set()
         self.join(5)
         self._exit.close()
 
@@ -180,9 +196,8 @@ def _live_overhead(runs: int) -> dict[str, Any]:
         run_mission(sc)
         plain.append(time.perf_counter() - t0)
         with LiveView(0) as view:
-            client = _Viewer(view.url) if viewer else None
+            client = Viewer(view.url) if viewer else None
             if client:
-                client.start()
                 view.wait_for_viewer(5)
             spent = [0.0]
 
