@@ -148,7 +148,8 @@ def _time(t: float) -> Timestamp:
 
 
 def _points(xy: Any, z: float) -> list[Point3]:
-    return [Point3(x=float(p[0]), y=float(p[1]), z=z) for p in xy if p[0] is not None]
+    rows = xy.tolist() if isinstance(xy, np.ndarray) else xy
+    return [Point3(x=x, y=y, z=z) for x, y in rows if x is not None]
 
 
 def _line(xy: Any, z: float, color: Color, width: float, loop: bool = False) -> LinePrimitive:
@@ -161,21 +162,21 @@ def _line(xy: Any, z: float, color: Color, width: float, loop: bool = False) -> 
     )
 
 
-def _prism(poly: np.ndarray, height: float, color: Color, z0: float = 0.0) -> TriangleListPrimitive:
-    """A polygon (any simple one) extruded from z0 to z0 + height, as triangles."""
+def _prism(poly: np.ndarray, height: float) -> list[Point3]:
+    """The triangles of a polygon (any simple one) extruded from z = 0 to ``height``."""
     poly = np.asarray(poly, dtype=float)
-    top = [
-        Point3(x=float(poly[i][0]), y=float(poly[i][1]), z=z0 + height)
-        for tri in triangulate(poly)
-        for i in tri
-    ]
+    rows = poly.tolist()
+    top = [Point3(x=rows[i][0], y=rows[i][1], z=height) for tri in triangulate(poly) for i in tri]
     sides = []
-    for a, b in zip(poly, np.roll(poly, -1, axis=0), strict=True):
-        lo_a, lo_b = (float(a[0]), float(a[1]), z0), (float(b[0]), float(b[1]), z0)
-        hi_a, hi_b = (lo_a[0], lo_a[1], z0 + height), (lo_b[0], lo_b[1], z0 + height)
-        for p in (lo_a, lo_b, hi_b, lo_a, hi_b, hi_a):
-            sides.append(Point3(x=p[0], y=p[1], z=p[2]))
-    return TriangleListPrimitive(pose=_pose(0.0, 0.0), points=top + sides, color=color)
+    for a, b in zip(rows, rows[1:] + rows[:1], strict=True):
+        lo_a, lo_b, hi_a, hi_b = (*a, 0.0), (*b, 0.0), (*a, height), (*b, height)
+        for x, y, z in (lo_a, lo_b, hi_b, lo_a, hi_b, hi_a):
+            sides.append(Point3(x=x, y=y, z=z))
+    return top + sides
+
+
+#: 32 points on the unit circle, for the enclosing circle.
+_RING = np.exp(2j * np.pi * np.arange(32) / 32).view(float).reshape(32, 2)
 
 
 def _entity(t: float, id: str, **primitives: Any) -> SceneEntity:
@@ -237,9 +238,8 @@ class RunPublisher:
         sc = h["scenario"]
         self._robot_r = float(h["robot_radius"])
         self._tube_w = float(sc.get("tube", {}).get("outer_diameter", 0.006))
-        self._objects = [
-            (np.asarray(object_polygon_local(o)), float(o.get("height", 0.03)))
-            for o in sc["objects"]
+        self._objects = [  # each object's prism in its own frame, placed by its pose
+            _prism(object_polygon_local(o), float(o.get("height", 0.03))) for o in sc["objects"]
         ]
         self._static = self._static_scene(h)
         self._resend = False
@@ -315,13 +315,12 @@ class RunPublisher:
         ]
         obstacle_c = _color(_PAL.obstacle)
         for i, piece in enumerate(h["obstacles"]):
-            entities.append(
-                _entity(
-                    0.0,
-                    f"obstacle_{i}",
-                    triangles=[_prism(np.asarray(piece), _OBSTACLE_H, obstacle_c)],
-                )
+            prism = TriangleListPrimitive(
+                pose=_pose(0.0, 0.0),
+                points=_prism(np.asarray(piece), _OBSTACLE_H),
+                color=obstacle_c,
             )
+            entities.append(_entity(0.0, f"obstacle_{i}", triangles=[prism]))
         return SceneUpdate(entities=entities)
 
     def step(self, s: dict[str, Any]) -> None:
@@ -399,18 +398,14 @@ class RunPublisher:
         for k, outline in enumerate(s["objects"]):
             prims: dict[str, Any] = {"lines": [_line(outline, 0.0015, edge_c, 0.003, loop=True)]}
             if poses is not None and k < len(self._objects):
-                poly, height = self._objects[k]
                 x, y, yaw = poses[k]
-                c, si = math.cos(yaw), math.sin(yaw)
-                world = poly @ np.array([[c, si], [-si, c]]) + np.array([x, y])
-                prims["triangles"] = [_prism(world, height, obj_c)]
+                prism = TriangleListPrimitive(
+                    pose=_pose(x, y, 0.0, yaw), points=self._objects[k], color=obj_c
+                )
+                prims["triangles"] = [prism]
             obj_entities.append(_entity(t, f"object_{k}", **prims))
         if s.get("p_t") is not None and s.get("r_t") is not None:
-            (px, py), rt = s["p_t"], float(s["r_t"])
-            ring = [
-                (px + rt * math.cos(a), py + rt * math.sin(a))
-                for a in np.linspace(0, 2 * math.pi, 48, endpoint=False)
-            ]
+            ring = np.asarray(s["p_t"], dtype=float) + float(s["r_t"]) * _RING
             obj_entities.append(
                 _entity(
                     t,
