@@ -11,8 +11,8 @@ Every figure has its baseline timed in the same run (the machine is shared and n
 - the MCAP export of a 300 s run log (a mission whose enveloping never completes, so the
   MPC plans for the whole time limit);
 - the live view's share of a run's wall time: the demo mission with and without it,
-  alternated, a WebSocket viewer subscribed to every channel, and the time spent in the
-  live view's observer itself.
+  alternated, a WebSocket viewer (a process of its own, as Foxglove is) subscribed to
+  every channel, and the time spent in the live view's observer itself.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import multiprocessing
 import os
 import statistics
 import tempfile
@@ -177,6 +178,16 @@ class Viewer(threading.Thread):
         self._exit.close()
 
 
+def _viewer_process(url: str, ready: Any, done: Any, out: Any) -> None:
+    """A :class:`Viewer` in a process of its own (as Foxglove is): subscribes, then counts
+    until ``done`` is set (at most 120 s), and puts the count in ``out``."""
+    viewer = Viewer(url)
+    ready.set()
+    done.wait(120)
+    viewer.close()
+    out.put(viewer.received)
+
+
 def _live_overhead(runs: int) -> dict[str, Any]:
     from tubeherd.runner import run_mission
     from tubeherd.scenario import load_scenario
@@ -196,8 +207,12 @@ def _live_overhead(runs: int) -> dict[str, Any]:
         run_mission(sc)
         plain.append(time.perf_counter() - t0)
         with LiveView(0) as view:
-            client = Viewer(view.url) if viewer else None
-            if client:
+            if viewer:
+                ctx = multiprocessing.get_context("spawn")
+                ready, done, out = ctx.Event(), ctx.Event(), ctx.Queue()
+                client = ctx.Process(target=_viewer_process, args=(view.url, ready, done, out))
+                client.start()
+                ready.wait(60)
                 view.wait_for_viewer(5)
             spent = [0.0]
 
@@ -210,9 +225,10 @@ def _live_overhead(runs: int) -> dict[str, Any]:
             run_mission(sc, observer=observer)
             live.append(time.perf_counter() - t0)
             inside.append(spent[0] / live[-1])
-            if client:
-                client.close()
-                received.append(client.received)
+            if viewer:
+                done.set()
+                received.append(out.get(timeout=60))
+                client.join(30)
     p, q = statistics.median(plain), statistics.median(live)
     return {
         "runs": runs,
