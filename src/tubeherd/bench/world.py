@@ -40,7 +40,7 @@ def bench_world(runs: int = 5, seconds: float = 15.0, quiet: bool = False) -> di
         rtf.append(obs.t / (time.perf_counter() - t0))
         t0 = time.perf_counter()
         for _ in range(20):
-            world.truth()
+            dict(world.truth().clearance)  # the clearances are computed on first read
         truth_ms.append((time.perf_counter() - t0) / 20 * 1e3)
         # Baseline: the same physics with nothing of ours around it.
         world.reset(r)
@@ -80,5 +80,5 @@ def bench_world(runs: int = 5, seconds: float = 15.0, quiet: bool = False) -> di
         print(
             f"  tubeherd overhead    : {100 * result['overhead_fraction']:5.1f} % of the step time"
         )
-        print(f"  World.truth()        : {result['truth_ms']:6.2f} ms a call")
+        print(f"  World.truth()        : {result['truth_ms']:6.2f} ms a call, clearances read")
     return {k: (float(v) if isinstance(v, np.floating) else v) for k, v in result.items()}
