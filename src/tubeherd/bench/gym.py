@@ -96,7 +96,9 @@ def _vector_rate(mode: str, steps: int) -> float:
         vec.step(u)  # warm
         t0 = time.perf_counter()
         for _ in range(steps):
-            vec.step(u)
+            _, _, term, trunc, _ = vec.step(u)
+            if n == 1 and (term or trunc):  # as a vector environment's autoreset does
+                vec.reset()
         return n * steps / (time.perf_counter() - t0)
     finally:
         vec.close()
