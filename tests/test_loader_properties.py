@@ -168,7 +168,9 @@ def _bomb(levels: int, width: int) -> str:
 @given(st.integers(3, 40), st.integers(2, 12))
 def test_alias_bombs_are_refused_fast(levels, width):
     kind, messages = _outcome(_bomb(levels, width))
-    if width**levels > 200_000:
+    # The innermost list holds 2 scalars (3 nodes), each level `width` copies of the one
+    # below: the last alias alone expands to at least 3 * width**(levels - 1) nodes.
+    if 3 * width ** (levels - 1) > 200_000:
         assert kind == "refused" and "aliases expand" in messages[0]
     _short(messages)
 
