@@ -150,6 +150,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Run one mission in simulation: exit 0 delivered (or enveloped with --until envelop),
     1 failed."""
     from tubeherd.runner import LOG_NAME, SUMMARY_NAME, run_mission
+    from tubeherd.viz.mcap_cli import live_observer
     from tubeherd.viz.report import make_figures
 
     overrides = list(args.set or ())
@@ -160,7 +161,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = _load(args.scenario, overrides)
     out = _run_dir(args.out, sc.name)
     until = None if args.until == "delivered" else args.until
-    with _progress(args.quiet, sc.simulation.time_limit) as progress:
+    with live_observer(args) as live, _progress(args.quiet, sc.simulation.time_limit) as progress:
         result = run_mission(
             sc,
             seed=args.seed,
@@ -168,6 +169,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             until=until,
             progress=progress,
             scenario_path=str(args.scenario),
+            observer=live,
         )
     s = result.summary
     figures = [] if args.no_figures else make_figures(out / LOG_NAME, out)
@@ -311,6 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     from tubeherd.avoidance import AVOIDANCE
     from tubeherd.bench import TARGETS as BENCH_TARGETS
     from tubeherd.control.mpc.backends import BACKENDS
+    from tubeherd.viz.mcap_cli import add_commands
 
     p = argparse.ArgumentParser(
         prog="tubeherd",
@@ -443,6 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--results", help="sweep: a standard sweep's results.jsonl, to project onto 64 cores"
     )
     q.set_defaults(func=cmd_bench)
+    add_commands(sub)  # export, run --live-view (tubeherd[foxglove])
     return p
 
 
