@@ -3,18 +3,31 @@
 PY := .venv/bin/python
 STAMP := .venv/.installed
 
-.PHONY: demo test clean
+# MuJoCo renders the camera's frames offscreen through EGL with Mesa's software
+# renderer (no GPU, no display). As root, `make test` installs Debian's packages for it
+# when they are missing; otherwise it says which to install.
+GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgl1
+
+.PHONY: demo test clean gl
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv .venv
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,camera]'
 	touch $(STAMP)
 
 demo: $(STAMP)
 	MPLBACKEND=Agg .venv/bin/tubeherd demo --out out/demo
 
-test: $(STAMP)
+gl:
+	@if ldconfig -p | grep -q libEGL_mesa.so.0 && ldconfig -p | grep -q libOpenGL.so.0 \
+	    && ls /usr/lib/*/dri/swrast_dri.so >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	        --no-install-recommends $(GL_PACKAGES); \
+	else echo "make: rendering the camera needs EGL: sudo apt-get install $(GL_PACKAGES)" >&2; fi
+
+test: $(STAMP) gl
 	.venv/bin/ruff check src tests examples
 	.venv/bin/ruff format --check src tests examples
 	MPLBACKEND=Agg OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -q

@@ -18,7 +18,7 @@ from tubeherd.scenario.schema import BoxObstacle, CubesObstacle, ObjectSpec, Pol
 README = Path(__file__).resolve().parents[1] / "README.md"
 #: The unit of a number's description comes after its last comma or in brackets.
 UNIT = re.compile(
-    r"(, |\[)(m|s|rad|kg|N|Pa|1|count|steps|m/s|rad/s|m\^2|1/m\^2|s\^2/m\^2|m and rad|\[m, rad\])\b"
+    r"(, |\[)(m|s|rad|px|kg|N|Pa|1|count|steps|m/s|rad/s|m\^2|1/m\^2|s\^2/m\^2|m and rad|\[m, rad\])\b"
 )
 
 

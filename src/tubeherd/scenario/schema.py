@@ -224,6 +224,177 @@ class Simulation(_Model):
         return self
 
 
+# -------------------------------------------------------------------------- camera
+
+ArucoDictionary = Literal[
+    "DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_50", "DICT_5X5_100", "DICT_6X6_50", "DICT_6X6_100"
+]
+Hue = Annotated[int, Field(ge=0, le=180)]
+Byte = Annotated[int, Field(ge=0, le=255)]
+TagId = Annotated[int, Field(ge=0, le=999)]
+
+
+class ImageEffects(_Model):
+    """What a real camera adds to the rendered image: lighting, blur, noise, compression."""
+
+    brightness: Annotated[float, Field(gt=0, le=4)] = Field(
+        1.0, description="gain on every pixel, 1 (0.6: a dim room)"
+    )
+    light_gradient: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.0,
+        description="brightness falls linearly by this share from one side of the image to the other, 1",
+    )
+    glare: Annotated[float, Field(ge=0, le=4)] = Field(
+        0.0,
+        description="peak of a glare spot added to the image (1: full white) at a random place "
+        "each frame, 1",
+    )
+    glare_radius: PositiveFloat = Field(
+        0.06, description="standard deviation of the glare spot on the floor, m"
+    )
+    blur: Annotated[float, Field(ge=0, le=10)] = Field(
+        0.0, description="standard deviation of a Gaussian blur (defocus, motion), px"
+    )
+    noise: Annotated[float, Field(ge=0, le=100)] = Field(
+        0.0, description="standard deviation of the sensor's Gaussian noise, grey levels of 255, 1"
+    )
+    jpeg_quality: Annotated[int, Field(ge=0, le=100)] = Field(
+        0, description="JPEG compression quality (0: none, raw frames), 1"
+    )
+    frame_dropout: Annotated[float, Field(ge=0, le=1)] = Field(
+        0.0, description="probability that a frame is lost (the perception sees none), 1"
+    )
+
+
+class Tracking(_Model):
+    """The tracker between the detector and the controller: gating and a constant-velocity
+    filter that bridges a lost tag or bead for a while."""
+
+    gate: PositiveFloat = Field(
+        0.05, description="a detection farther than this from its track's prediction is rejected, m"
+    )
+    heading_gate: PositiveFloat = Field(
+        0.6,
+        description="a robot tag whose heading is farther than this from the prediction is rejected, rad",
+    )
+    bridge_time: NonNegFloat = Field(
+        0.45,
+        description="a lost robot tag is predicted at constant velocity for this long, then "
+        "held (its age keeps growing), s",
+    )
+    marker_bridge_time: NonNegFloat = Field(
+        0.3, description="a hidden bead is predicted for this long, then a NaN row, s"
+    )
+    acceleration: PositiveFloat = Field(
+        1.0,
+        description="process noise of the filter: standard deviation of the acceleration, m/s^2",
+    )
+    angular_acceleration: PositiveFloat = Field(
+        4.0, description="process noise of the robots' heading: angular acceleration, rad/s^2"
+    )
+    position_noise: PositiveFloat = Field(
+        0.0007, description="standard deviation of a detected position, m"
+    )
+    heading_noise: PositiveFloat = Field(
+        0.008, description="standard deviation of a detected heading, rad"
+    )
+    search_every: Annotated[int, Field(ge=1, le=1000)] = Field(
+        15,
+        description="between whole-frame tag searches the robots' tags are sought only near "
+        "their predictions, frames, count",
+    )
+    search_window: PositiveFloat = Field(
+        0.12, description="side of the square searched around a predicted robot, m"
+    )
+
+
+class CameraSettings(_Model):
+    """The top-view camera: its model and mounting (for rendering in simulation), the tags
+    and colours of the rig, the detector's thresholds and the tracker."""
+
+    resolution: tuple[
+        Annotated[int, Field(ge=160, le=7680)], Annotated[int, Field(ge=120, le=4320)]
+    ] = Field((1280, 720), description="image width and height, px")
+    fov: Annotated[float, Field(gt=0.1, lt=3.0)] = Field(
+        1.10, description="horizontal field of view of the pinhole, rad"
+    )
+    principal_offset: tuple[
+        Annotated[float, Field(ge=-0.2, le=0.2)], Annotated[float, Field(ge=-0.2, le=0.2)]
+    ] = Field(
+        (0.004, -0.006),
+        description="the principal point's offset from the image centre as a share of the "
+        "width and of the height, 1",
+    )
+    distortion: tuple[Finite, Finite, Finite, Finite, Finite] = Field(
+        (-0.08, 0.03, 0.0004, -0.0003, 0.0),
+        description="lens distortion [k1, k2, p1, p2, k3] of OpenCV's model, 1",
+    )
+    position: tuple[Finite, Finite, Annotated[float, Field(gt=0.2, le=20)]] = Field(
+        (0.70, 0.40, 1.50), description="the camera's optical centre in the arena frame, m"
+    )
+    tilt: tuple[Finite, Finite, Finite] = Field(
+        (0.012, -0.018, 0.01),
+        description="rotation vector of the camera from looking straight down with the "
+        "image's x along the arena's x, rad",
+    )
+    dictionary: ArucoDictionary = Field(
+        "DICT_4X4_50", description="the ArUco dictionary of every tag and of the ChArUco board"
+    )
+    robot_tags: tuple[TagId, TagId] = Field(
+        (1, 2), description="ArUco ids on top of robot 1 and robot 2, 1"
+    )
+    robot_tag_size: PositiveFloat = Field(
+        0.048, description="side of a robot tag's black square, m"
+    )
+    robot_tag_height: PositiveFloat = Field(
+        0.052, description="height of the robot tags above the floor, m"
+    )
+    corner_tags: tuple[TagId, TagId, TagId, TagId] = Field(
+        (10, 11, 12, 13),
+        description="ids of the arena's corner tags, counter-clockwise from the corner at "
+        "the origin, 1",
+    )
+    corner_tag_size: PositiveFloat = Field(0.06, description="side of a corner tag, m")
+    corner_tag_offset: PositiveFloat = Field(
+        0.07,
+        description="each corner tag's centre lies this far outside its arena corner along x "
+        "and along y (on the floor beyond the walls), m",
+    )
+    bead_diameter: PositiveFloat = Field(0.012, description="diameter of the red beads, m")
+    bead_height: NonNegFloat = Field(
+        0.01, description="height of the beads' centres above the floor (the tube's axis), m"
+    )
+    bead_hue: tuple[Hue, Hue] = Field(
+        (170, 6),
+        description="hue range of the beads in OpenCV's units (0-180; it wraps through 0 when "
+        "the first is larger), 1",
+    )
+    object_hue: tuple[Hue, Hue] = Field(
+        (9, 24), description="hue range of the objects in OpenCV's units, 1"
+    )
+    min_saturation: Byte = Field(
+        110, description="a bead or object pixel is at least this saturated (0-255), 1"
+    )
+    min_value: Byte = Field(40, description="and at least this bright (0-255), 1")
+    bead_min_fill: Annotated[float, Field(gt=0, le=1)] = Field(
+        0.45,
+        description="a red blob is a bead when its area is at least this share of a whole "
+        "bead's image (less: too much of it hidden to locate it), 1",
+    )
+    object_min_area: PositiveFloat = Field(
+        4e-4, description="smaller blobs of the objects' colour are ignored, m^2"
+    )
+    effects: ImageEffects = ImageEffects()
+    tracking: Tracking = Tracking()
+
+    @model_validator(mode="after")
+    def _distinct_tags(self) -> CameraSettings:
+        ids = [*self.robot_tags, *self.corner_tags]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"robot_tags and corner_tags must be distinct ids, got {ids}")
+        return self
+
+
 # ---------------------------------------------------------------------- controller
 
 
@@ -344,6 +515,11 @@ class ControllerSettings(_Model):
     )
     max_iter: Annotated[int, Field(ge=1)] = Field(100, description="solver iteration limit, count")
     max_cpu_time: PositiveFloat = Field(0.5, description="solver time limit (IPOPT, SQP), s")
+    stale_limit: PositiveFloat = Field(
+        0.5,
+        description="the robots are stopped while their observed poses are older than this "
+        "(a camera that lost their tags), s",
+    )
     envelop: EnvelopingSettings = EnvelopingSettings()
     transport: TransportSettings = TransportSettings()
     estimator: EstimatorSettings = EstimatorSettings()
@@ -402,6 +578,7 @@ class Scenario(_Model):
     obstacles: list[Obstacle] = Field([], max_length=100, description="static obstacles")
     receptacle: Receptacle
     simulation: Simulation = Simulation()
+    camera: CameraSettings = CameraSettings()
     controller: ControllerSettings = ControllerSettings()
 
 
