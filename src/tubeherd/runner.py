@@ -417,6 +417,9 @@ def run_mission(
         has_truth,
         time.perf_counter() - wall0,
     )
+    summary["perception"] = str(getattr(perception, "name", "ideal"))
+    if callable(getattr(perception, "summary", None)):
+        summary["perception_stats"] = perception.summary()
     if log:
         log.write({"type": "end", "summary": summary})
         log.close()
@@ -583,6 +586,7 @@ def _summary(
             "retries_ok": stats.retries_ok,
             "plan_fallbacks": stats.plan_fallbacks,
             "safe_stops": stats.safe_stops,
+            "stale_stops": stats.stale_stops,
             "iteration_limit": sum("iter" in s.lower() for s in stats.statuses),
         },
         "prediction_error": {

@@ -359,7 +359,7 @@ class CameraPlant(PlantWrapper):
         self.resolution = resolution or tuple(settings.resolution)
         self.camera = CameraModel.from_settings(settings, self.resolution)
         self.renderer: SceneRenderer | None = None
-        self._rng = np.random.default_rng(0)
+        self._gen = np.random.default_rng(0)
         self._index = 0
         self.render_times: list[float] = []
 
@@ -369,15 +369,15 @@ class CameraPlant(PlantWrapper):
         if self.renderer is None:
             self.renderer = SceneRenderer(self.unwrapped, self.settings, self.camera)
         self._index += 1
-        if self._rng.random() < self.settings.effects.frame_dropout:
+        if self._gen.random() < self.settings.effects.frame_dropout:
             return Frame(reading.t, None, self._index)
         t0 = time.perf_counter()
-        img = self.renderer.render(self._rng)
+        img = self.renderer.render(self._gen)
         self.render_times.append(time.perf_counter() - t0)
         return Frame(reading.t, img, self._index)
 
     def reset(self, seed: int | None = 0) -> Frame:
-        self._rng = self._rng_for(seed)
+        self._gen = self._rng(seed)
         self._index = 0
         return self._frame(self.plant.reset(seed))
 
@@ -389,8 +389,3 @@ class CameraPlant(PlantWrapper):
             self.renderer.close()
             self.renderer = None
         self.plant.close()
-
-    def _rng_for(self, seed: int | None) -> np.random.Generator:
-        return self._rng_seed(seed)
-
-    _rng_seed = PlantWrapper._rng

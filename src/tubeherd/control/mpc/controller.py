@@ -19,6 +19,10 @@ A failed solve never stops a run. The fallback chain, each case counted in
    infeasibility: F_d and F_theta are dropped, the safety terms F_t and F_o and the
    input term stay) ("retry");
 4. else command a safe stop, all zeros ("stop").
+
+Whatever the solver, the robots are stopped while their observed poses are older than
+``controller.stale_limit`` (a camera that lost their tags: ``Observation.age``); the
+plan is then dropped and the estimator learns nothing across the gap ("stale").
 """
 
 from __future__ import annotations
@@ -68,6 +72,7 @@ class SolverStats:
     retries_ok: int = 0
     plan_fallbacks: int = 0
     safe_stops: int = 0
+    stale_stops: int = 0
     solve_times: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     statuses: list[str] = field(default_factory=list)
@@ -85,6 +90,7 @@ class SolverStats:
             self.retries_ok + other.retries_ok,
             self.plan_fallbacks + other.plan_fallbacks,
             self.safe_stops + other.safe_stops,
+            self.stale_stops + other.stale_stops,
             self.solve_times + other.solve_times,
             self.iterations + other.iterations,
             self.statuses + other.statuses,
@@ -110,7 +116,8 @@ class StepRecord:
         solved: whether an MPC solve ran this period.
         result: that solve's result (the accepted one, after any retry), or None.
         attempts: every solver call of the period, accepted or not.
-        fallback: "", "suboptimal", "plan", "retry" or "stop".
+        fallback: "", "suboptimal", "plan", "retry", "stop" or "stale" (stopped: the
+            robots' poses were older than ``controller.stale_limit``).
         p_t, r_t: object centre and radius (minimum enclosing circle).
         distance: ||p_v - p_t|| (enveloping) or ||p_t - T_z|| (transport).
         theta: relative orientation (5) with r_2 from (10).
@@ -230,6 +237,29 @@ class MPCController:
         if self._prev is not None and self._prev_points is not None:
             self.estimator.update(points - self._prev_points, obs.psi - self._prev.psi)
         self._prev, self._prev_points = obs, points
+
+    def _stale(self, obs: Observation) -> bool:
+        """Whether the robots' observed poses are older than ``controller.stale_limit``."""
+        return obs.age.get("robots", 0.0) > self.scenario.controller.stale_limit
+
+    def _stale_stop(self, **fields: Any) -> Command:
+        """Stop the robots (their poses are stale): the plan is dropped and the
+        estimator's last sample forgotten, so that nothing is learnt across the gap."""
+        self.stats.stale_stops += 1
+        self._plan, self._plan_index = None, 0
+        self._prev, self._prev_points = None, None
+        self._attempts = []
+        self.last = StepRecord(
+            command=np.zeros(4),
+            solved=False,
+            result=None,
+            attempts=(),
+            fallback="stale",
+            predicted=None,
+            excitation=self.estimator.excitation,
+            **fields,
+        )
+        return Command.stop()
 
     def _solve_with_fallbacks(
         self, solve: Callable[[dict[str, float] | None], MPCResult]

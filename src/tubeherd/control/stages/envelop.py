@@ -290,13 +290,25 @@ class EnvelopingController(MPCController):
         s, m = self.settings, self.m
         predicted = self._plan_ahead("markers")
         q = fill_markers(obs.markers, obs.chi, predicted)
-        self._learn(obs, obs.markers.reshape(-1))
+        stale = self._stale(obs)
+        if not stale:
+            self._learn(obs, obs.markers.reshape(-1))
         p_t, r_t = object_circle(obs)
         chi = obs.chi
         p_v = virtual_center(chi, q)
         distance = float(np.linalg.norm(p_v - p_t))
         theta = relative_orientation(p_t, chi, q, use_eq10=True)
         steer = distance < s.d_a
+        if stale:
+            return self._stale_stop(
+                p_t=p_t,
+                r_t=r_t,
+                distance=distance,
+                theta=theta,
+                alpha_theta=0.0,
+                steer_active=steer,
+                n_obstacles=0,
+            )
         res, fallback = None, ""
         a_theta = self.last.alpha_theta if self.last else 0.0
         n_obs = self.last.n_obstacles if self.last else 0

@@ -263,10 +263,22 @@ class TransportController(MPCController):
 
     def step(self, obs: Observation) -> Command:
         p_t, r_t = object_circle(obs)
-        self._learn(obs, p_t)
+        stale = self._stale(obs)
+        if not stale:
+            self._learn(obs, p_t)
         T_z = obs.receptacle.center
         q = fill_markers(obs.markers, obs.chi, None)
         theta = relative_orientation(p_t, obs.chi, q, use_eq10=True)
+        if stale:
+            return self._stale_stop(
+                p_t=p_t,
+                r_t=r_t,
+                distance=float(np.linalg.norm(p_t - T_z)),
+                theta=theta,
+                alpha_theta=0.0,
+                steer_active=False,
+                n_obstacles=0,
+            )
         res, fallback = None, ""
         n_obs = self.last.n_obstacles if self.last else 0
         solved = self._due()
