@@ -166,15 +166,26 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = _load(args.scenario, overrides)
     out = _run_dir(args.out, sc.name)
     until = None if args.until == "delivered" else args.until
-    with _progress(args.quiet, sc.simulation.time_limit) as progress:
-        result = run_mission(
-            sc,
-            seed=args.seed,
-            out_dir=out,
-            until=until,
-            progress=progress,
-            scenario_path=str(args.scenario),
-        )
+    plant, perception = None, None
+    if getattr(args, "perception", "ideal") != "ideal":
+        from tubeherd.perception import make_sensor
+
+        plant, perception = make_sensor(args.perception, sc)
+    try:
+        with _progress(args.quiet, sc.simulation.time_limit) as progress:
+            result = run_mission(
+                sc,
+                plant=plant,
+                perception=perception,
+                seed=args.seed,
+                out_dir=out,
+                until=until,
+                progress=progress,
+                scenario_path=str(args.scenario),
+            )
+    finally:
+        if plant is not None:
+            plant.close()
     s = result.summary
     figures = [] if args.no_figures else make_figures(out / LOG_NAME, out)
     if not args.quiet:
@@ -308,9 +319,17 @@ def cmd_bench(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------ parser
 
 
+def bench_targets() -> tuple[str, ...]:
+    from tubeherd.bench import TARGETS
+
+    return TARGETS
+
+
 def build_parser() -> argparse.ArgumentParser:
     from tubeherd.avoidance import AVOIDANCE
     from tubeherd.control.mpc.backends import BACKENDS
+    from tubeherd.perception import SENSORS
+    from tubeherd.perception.cli import add_commands as add_camera_commands
 
     p = argparse.ArgumentParser(
         prog="tubeherd",
@@ -369,6 +388,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument("--no-figures", action="store_true", help="write the log and summary only")
     q.add_argument("--quiet", action="store_true", help="no progress bar, no report")
+    q.add_argument(
+        "--perception",
+        choices=sorted(SENSORS),
+        default="ideal",
+        help="what the controller sees: the simulator's ideal observation (default) or the "
+        "rendered top-view camera's frames through the detector and tracker",
+    )
     overrides(q)
     q.set_defaults(func=cmd_run)
 
@@ -394,8 +420,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.set_defaults(func=cmd_schema)
 
+    add_camera_commands(sub)
+
     q = sub.add_parser("bench", help="benchmarks that print figures")
-    q.add_argument("target", choices=["world", "estimation", "solver"])
+    q.add_argument("target", choices=list(bench_targets()))
     q.add_argument("--json", action="store_true", help="print one JSON object")
     q.add_argument("--runs", type=int, default=5)
     q.add_argument("--seconds", type=float, default=15.0, help="simulated seconds a run")

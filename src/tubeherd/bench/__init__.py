@@ -13,7 +13,7 @@ from typing import Any
 from tubeherd.errors import InputError
 
 #: The benchmark targets, each a module of this package.
-TARGETS = ("world", "estimation", "solver")
+TARGETS = ("world", "estimation", "solver", "perception")
 
 
 def run(target: str, args: argparse.Namespace) -> dict[str, Any]:

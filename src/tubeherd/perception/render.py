@@ -18,6 +18,7 @@ ChArUco board for calibration (a homography of OpenCV's board image, then the sa
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from typing import Any
@@ -78,13 +79,21 @@ def _gl_context(width: int, height: int) -> Any:
 def _ideal_camera(camera: CameraModel) -> tuple[np.ndarray, int, int, np.ndarray, np.ndarray]:
     """The ideal pinhole (K0, W0, H0) that sees every ray of ``camera``, looking along its
     axis with square pixels, and the maps from ``camera``'s pixels into its image."""
+    return _ideal_lens(camera.width, camera.height, camera.K.tobytes(), camera.dist.tobytes())
+
+
+@functools.lru_cache(maxsize=8)
+def _ideal_lens(
+    W: int, H: int, K_bytes: bytes, dist_bytes: bytes
+) -> tuple[np.ndarray, int, int, np.ndarray, np.ndarray]:
     cv2 = require_cv2()
-    W, H = camera.size
+    K = np.frombuffer(K_bytes).reshape(3, 3)
+    dist = np.frombuffer(dist_bytes)
     u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
     pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
-    xy = cv2.undistortPoints(pts, camera.K, camera.dist, None, None, None, crit).reshape(-1, 2)
-    f0 = float(camera.K[0, 0])
+    xy = cv2.undistortPoints(pts, K, dist, None, None, None, crit).reshape(-1, 2)
+    f0 = float(K[0, 0])
     W0 = 2 * math.ceil(f0 * np.abs(xy[:, 0]).max()) + 6
     H0 = 2 * math.ceil(f0 * np.abs(xy[:, 1]).max()) + 6
     K0 = np.array([[f0, 0, (W0 - 1) / 2], [0, f0, (H0 - 1) / 2], [0, 0, 1]])
@@ -319,7 +328,9 @@ def render_board_view(
     (``rvec``, ``tvec``: board to camera), through the camera's lens."""
     cv2 = require_cv2()
     b = board.board(dictionary)
-    ppm = 4000.0  # board image pixels per metre
+    depth = float(np.asarray(tvec, dtype=float).reshape(3)[2])
+    # board art at about twice the image's scale, whole pixels per square and margin
+    ppm = 100.0 * max(1, round(0.02 * camera.K[0, 0] / max(depth, 0.2)))
     bw, bh = board.squares[0] * board.square, board.squares[1] * board.square
     margin = board.square / 2
     size = (round((bw + 2 * margin) * ppm), round((bh + 2 * margin) * ppm))
@@ -331,7 +342,7 @@ def render_board_view(
     S = np.array([[1 / ppm, 0, 0.5 / ppm - margin], [0, 1 / ppm, 0.5 / ppm - margin], [0, 0, 1]])
     Hm = K0 @ np.c_[R[:, :2], t] @ S
     ideal = cv2.warpPerspective(
-        art, Hm, (W0, H0), flags=cv2.INTER_AREA, borderValue=int(background)
+        art, Hm, (W0, H0), flags=cv2.INTER_LINEAR, borderValue=int(background)
     )
     img = cv2.remap(ideal, mx, my, cv2.INTER_LINEAR, borderValue=int(background))
     return cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)

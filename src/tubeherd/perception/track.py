@@ -233,9 +233,12 @@ class CameraPerception:
         self.reset()
 
     @classmethod
-    def from_scenario(cls, scenario: Any, camera: CameraModel | None = None) -> CameraPerception:
+    def from_scenario(
+        cls, scenario: Any, camera: CameraModel | None = None, priors: bool = True
+    ) -> CameraPerception:
         """The perception of a scenario's camera (``camera``: its calibration; default the
-        camera the scenario describes)."""
+        camera the scenario describes). ``priors``: the scenario's start poses stand for
+        the robots and objects until they are first seen (footage of another scene: no)."""
         from tubeherd.scenario.checks import object_polygon, obstacle_pieces
 
         cs = scenario.camera
@@ -256,8 +259,8 @@ class CameraPerception:
             pieces,
             scenario.receptacle.rect,
             scenario.arena.rect,
-            np.array(scenario.robots.initial, dtype=float),
-            tuple(object_polygon(o) for o in scenario.objects),
+            np.array(scenario.robots.initial, dtype=float) if priors else None,
+            tuple(object_polygon(o) for o in scenario.objects) if priors else (),
         )
 
     def reset(self) -> None:
