@@ -5,7 +5,8 @@ the floor's pose from the arena's corner tags, and the calibration YAML.
   each view; :func:`cv2.calibrateCamera` fits K and the distortion [k1, k2, p1, p2] (k3
   fixed at 0: enough for lenses of up to about 70 degrees, and it keeps a few views from
   over-fitting the edges). The RMS reprojection error is written with it.
-* Floor: the corner tags' 4 corners each, at their known places on the floor (z = 0),
+* Floor: the corner tags' 4 corners each (refined as the detector's robot tags are,
+  :func:`~tubeherd.perception.detect.refine_corners`), at their known places on the floor (z = 0),
   give the world-to-camera pose by :func:`cv2.solvePnP`, refined by Levenberg-Marquardt.
 
 Too few views with the board, or too few corner tags, is an
@@ -25,6 +26,7 @@ import numpy as np
 from tubeherd.errors import InputError
 from tubeherd.perception import require_cv2
 from tubeherd.perception.camera import CameraModel
+from tubeherd.perception.detect import refine_corners
 from tubeherd.perception.rig import (
     BOARD,
     BoardSpec,
@@ -202,15 +204,18 @@ def floor_pose(
     """World-to-camera rotation (3, 3), translation (3,), RMS reprojection error (px) and
     the tag ids used, from an image of the arena's corner tags."""
     cv2 = require_cv2()
-    det = cv2.aruco.ArucoDetector(aruco_dictionary(settings.dictionary))
-    params = det.getDetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    det.setDetectorParameters(params)
-    corners, ids, _ = det.detectMarkers(_gray(image))
+    dictionary = aruco_dictionary(settings.dictionary)
+    det = cv2.aruco.ArucoDetector(dictionary)
+    gray = _gray(image)
+    corners, ids, _ = det.detectMarkers(gray)
+    cells = dictionary.markerSize + 2
     found = (
         {}
         if ids is None
-        else {int(i): c.reshape(4, 2) for c, i in zip(corners, ids.ravel(), strict=True)}
+        else {
+            int(i): refine_corners(gray, c.reshape(4, 2), cells, K, dist)
+            for c, i in zip(corners, ids.ravel(), strict=True)
+        }
     )
     centres = corner_tag_centres(arena[0], arena[1], settings.corner_tag_offset)
     obj, img, used = [], [], []

@@ -1,8 +1,11 @@
 """Detection: one frame in, what it shows out, mapped to the floor in metres.
 
-* Robots from their ArUco tags (:class:`cv2.aruco.ArucoDetector`, corners refined to
-  sub-pixel): the corners are mapped to the plane of the tags' height, the position is
-  their mean and the heading the direction of the tag's columns (:mod:`.rig`).
+* Robots from their ArUco tags (:class:`cv2.aruco.ArucoDetector`), each corner then
+  refined as the intersection of two edges fitted to sub-pixel edge points
+  (:func:`refine_corners`: robust to blur, noise and compression, where OpenCV's corner
+  refinement drifts by a pixel); the corners are mapped to the plane of the tags'
+  height, the position is their mean and the heading the direction of the tag's
+  columns (:mod:`.rig`).
 * Beads by colour: a hue/saturation/value threshold, connected components, a blob is a
   bead when its area is at least ``bead_min_fill`` of a whole bead's; its centroid is
   mapped to the plane of the beads' centres. :func:`order_beads` then gives them their
@@ -25,7 +28,7 @@ from tubeherd.perception import require_cv2
 from tubeherd.perception.camera import CameraModel
 from tubeherd.perception.rig import aruco_dictionary
 
-__all__ = ["Detection", "Detector", "order_beads"]
+__all__ = ["Detection", "Detector", "order_beads", "refine_corners"]
 
 
 @dataclass(frozen=True)
@@ -171,6 +174,55 @@ def order_beads(
     return out
 
 
+def refine_corners(
+    gray: np.ndarray, corners: np.ndarray, cells: int, K: np.ndarray, dist: np.ndarray
+) -> np.ndarray:
+    """A square tag's (4, 2) image corners refined: along each of its four edges, the edge
+    is located to sub-pixel at every pixel of its middle 70 % as the centroid of the
+    intensity gradient across it (above a quarter of its peak), the points are
+    undistorted, a line is fitted to each edge (total least squares), and the corners are
+    the intersections of adjacent lines, distorted back. The search across an edge
+    reaches 0.7 of a cell, so the tag's inner pattern stays out of it."""
+    cv2 = require_cv2()
+    c = np.asarray(corners, dtype=np.float64).reshape(4, 2)
+    side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
+    half = max(1.5, 0.7 * side / cells)
+    ks = np.arange(-half, half + 1e-9, 0.5)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
+    lines = []
+    for a, b in zip(c, np.roll(c, -1, axis=0), strict=True):
+        d = b - a
+        n_s = max(4, int(0.7 * np.linalg.norm(d)))
+        t = np.linspace(0.15, 0.85, n_s)
+        nrm = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+        base = a + t[:, None] * d
+        pts = base[:, None, :] + ks[None, :, None] * nrm
+        prof = cv2.remap(
+            gray.astype(np.float32),
+            pts[..., 0].astype(np.float32),
+            pts[..., 1].astype(np.float32),
+            cv2.INTER_LINEAR,
+        )
+        g = np.abs(np.diff(prof, axis=1))
+        g = np.clip(g - 0.25 * g.max(axis=1, keepdims=True), 0, None)
+        mid = 0.5 * (ks[1:] + ks[:-1])
+        k = (g * mid).sum(axis=1) / np.maximum(g.sum(axis=1), 1e-9)
+        edge = base + k[:, None] * nrm
+        xy = cv2.undistortPoints(edge.reshape(-1, 1, 2), K, dist, None, None, None, crit)
+        xy = xy.reshape(-1, 2)
+        mu = xy.mean(axis=0)
+        _, _, vt = np.linalg.svd(xy - mu)
+        lines.append(np.r_[vt[1], -vt[1] @ mu])  # n . x + c = 0
+    out = []
+    for j in range(4):
+        l1, l2 = lines[j - 1], lines[j]  # the edges into and out of corner j
+        p = np.cross(l1, l2)
+        out.append(p[:2] / p[2])
+    xy1 = np.c_[np.array(out), np.ones(4)]
+    uv, _ = cv2.projectPoints(xy1, np.zeros(3), np.zeros(3), K, dist)
+    return uv.reshape(4, 2)
+
+
 class Detector:
     """Finds the robots, beads and objects of one frame.
 
@@ -204,7 +256,9 @@ class Detector:
         params.cornerRefinementWinSize = 3
         params.cornerRefinementMinAccuracy = 0.01
         params.cornerRefinementMaxIterations = 50
-        self.aruco = cv2.aruco.ArucoDetector(aruco_dictionary(settings.dictionary), params)
+        dictionary = aruco_dictionary(settings.dictionary)
+        self.aruco = cv2.aruco.ArucoDetector(dictionary, params)
+        self._cells = dictionary.markerSize + 2
         mpp = camera.metres_per_pixel(settings.bead_height)
         self.bead_area = math.pi * (settings.bead_diameter / 2 / mpp) ** 2  # px
         self.object_area = settings.object_min_area / camera.metres_per_pixel(object_height) ** 2
@@ -250,9 +304,13 @@ class Detector:
         return found
 
     def robot_pose(self, corners: np.ndarray) -> np.ndarray:
-        """``[x, y, theta]`` of the robot whose tag has these image corners."""
+        """``[x, y, theta]`` of the robot whose tag has these (refined) image corners: the
+        corners' mean on the tags' plane, and the mean direction of the tag's columns
+        (its two edges along them, and its two across them turned by 90 degrees)."""
         P = self.camera.to_plane(corners, self.settings.robot_tag_height)
         f = (P[1] - P[0]) + (P[2] - P[3])
+        r = (P[3] - P[0]) + (P[2] - P[1])  # along the rows: the robot's right
+        f = f + np.array([-r[1], r[0]])
         c = P.mean(axis=0)
         return np.array([c[0], c[1], math.atan2(f[1], f[0])])
 
@@ -386,6 +444,9 @@ class Detector:
         robots = nan_robots.copy()
         for i, tag_id in enumerate(self.settings.robot_tags):
             if tag_id in tags:
+                tags[tag_id] = refine_corners(
+                    gray, tags[tag_id], self._cells, self.camera.K, self.camera.dist
+                )
                 robots[i] = self.robot_pose(tags[tag_id])
         # colour blobs found at half size, then measured at full size
         small = cv2.resize(bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)

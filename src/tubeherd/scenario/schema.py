@@ -330,7 +330,7 @@ class CameraSettings(_Model):
         description="lens distortion [k1, k2, p1, p2, k3] of OpenCV's model, 1",
     )
     position: tuple[Finite, Finite, Annotated[float, Field(gt=0.2, le=20)]] = Field(
-        (0.70, 0.40, 1.50), description="the camera's optical centre in the arena frame, m"
+        (0.70, 0.40, 1.65), description="the camera's optical centre in the arena frame, m"
     )
     tilt: tuple[Finite, Finite, Finite] = Field(
         (0.012, -0.018, 0.01),
@@ -356,9 +356,9 @@ class CameraSettings(_Model):
     )
     corner_tag_size: PositiveFloat = Field(0.06, description="side of a corner tag, m")
     corner_tag_offset: PositiveFloat = Field(
-        0.07,
+        0.10,
         description="each corner tag's centre lies this far outside its arena corner along x "
-        "and along y (on the floor beyond the walls), m",
+        "and along y (on the floor beyond the walls, far enough that the walls hide none of it), m",
     )
     bead_diameter: PositiveFloat = Field(0.012, description="diameter of the red beads, m")
     bead_height: NonNegFloat = Field(
