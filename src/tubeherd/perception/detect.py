@@ -175,50 +175,55 @@ def order_beads(
 
 
 def refine_corners(
-    gray: np.ndarray, corners: np.ndarray, cells: int, K: np.ndarray, dist: np.ndarray
+    image: np.ndarray, corners: np.ndarray, cells: int, K: np.ndarray, dist: np.ndarray
 ) -> np.ndarray:
     """A square tag's (4, 2) image corners refined: along each of its four edges, the edge
     is located to sub-pixel at every pixel of its middle 70 % as the centroid of the
     intensity gradient across it (above a quarter of its peak), the points are
     undistorted, a line is fitted to each edge (total least squares), and the corners are
     the intersections of adjacent lines, distorted back. The search across an edge
-    reaches 0.7 of a cell, so the tag's inner pattern stays out of it."""
+    reaches 0.7 of a cell, so the tag's inner pattern stays out of it. ``image``: grey or
+    BGR."""
     cv2 = require_cv2()
     c = np.asarray(corners, dtype=np.float64).reshape(4, 2)
-    side = float(np.mean(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))
-    half = max(1.5, 0.7 * side / cells)
+    d = np.roll(c, -1, axis=0) - c  # edge j from corner j to corner j + 1
+    length = np.linalg.norm(d, axis=1)
+    half = max(1.5, 0.7 * float(length.mean()) / cells)
     ks = np.arange(-half, half + 1e-9, 0.5)
+    pad = int(math.ceil(half)) + 2
+    H, W = image.shape[:2]
+    x0, y0 = np.maximum(np.floor(c.min(axis=0)).astype(int) - pad, 0)
+    x1, y1 = np.minimum(np.ceil(c.max(axis=0)).astype(int) + pad + 1, [W, H])
+    patch = image[y0:y1, x0:x1]
+    if patch.ndim == 3:
+        patch = cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY)
+    n_s = max(4, int(0.7 * length.min()))
+    t = np.linspace(0.15, 0.85, n_s)
+    nrm = np.c_[-d[:, 1], d[:, 0]] / length[:, None]  # (4, 2)
+    base = c[:, None, :] + t[None, :, None] * d[:, None, :]  # (4, n_s, 2)
+    pts = base[:, :, None, :] + ks[None, None, :, None] * nrm[:, None, None, :]
+    pts = pts.reshape(4 * n_s, len(ks), 2) - [x0, y0]
+    prof = cv2.remap(
+        patch.astype(np.float32),
+        pts[..., 0].astype(np.float32),
+        pts[..., 1].astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+    g = np.abs(np.diff(prof, axis=1))
+    g = np.clip(g - 0.25 * g.max(axis=1, keepdims=True), 0, None)
+    mid = 0.5 * (ks[1:] + ks[:-1])
+    k = ((g * mid).sum(axis=1) / np.maximum(g.sum(axis=1), 1e-9)).reshape(4, n_s)
+    edge = base + k[:, :, None] * nrm[:, None, :]
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
-    lines = []
-    for a, b in zip(c, np.roll(c, -1, axis=0), strict=True):
-        d = b - a
-        n_s = max(4, int(0.7 * np.linalg.norm(d)))
-        t = np.linspace(0.15, 0.85, n_s)
-        nrm = np.array([-d[1], d[0]]) / np.linalg.norm(d)
-        base = a + t[:, None] * d
-        pts = base[:, None, :] + ks[None, :, None] * nrm
-        prof = cv2.remap(
-            gray.astype(np.float32),
-            pts[..., 0].astype(np.float32),
-            pts[..., 1].astype(np.float32),
-            cv2.INTER_LINEAR,
-        )
-        g = np.abs(np.diff(prof, axis=1))
-        g = np.clip(g - 0.25 * g.max(axis=1, keepdims=True), 0, None)
-        mid = 0.5 * (ks[1:] + ks[:-1])
-        k = (g * mid).sum(axis=1) / np.maximum(g.sum(axis=1), 1e-9)
-        edge = base + k[:, None] * nrm
-        xy = cv2.undistortPoints(edge.reshape(-1, 1, 2), K, dist, None, None, None, crit)
-        xy = xy.reshape(-1, 2)
-        mu = xy.mean(axis=0)
-        _, _, vt = np.linalg.svd(xy - mu)
-        lines.append(np.r_[vt[1], -vt[1] @ mu])  # n . x + c = 0
-    out = []
-    for j in range(4):
-        l1, l2 = lines[j - 1], lines[j]  # the edges into and out of corner j
-        p = np.cross(l1, l2)
-        out.append(p[:2] / p[2])
-    xy1 = np.c_[np.array(out), np.ones(4)]
+    xy = cv2.undistortPoints(edge.reshape(-1, 1, 2), K, dist, None, None, None, crit)
+    xy = xy.reshape(4, n_s, 2)
+    mu = xy.mean(axis=1, keepdims=True)
+    _, _, vt = np.linalg.svd(xy - mu)
+    n = vt[:, 1, :]  # each edge's normal
+    lines = np.c_[n, -np.einsum("ij,ij->i", n, mu[:, 0])]  # n . x + c = 0
+    p = np.cross(np.roll(lines, 1, axis=0), lines)  # corner j: edges j - 1 and j
+    xy1 = np.c_[p[:, :2] / p[:, 2:], np.ones(4)]
     uv, _ = cv2.projectPoints(xy1, np.zeros(3), np.zeros(3), K, dist)
     return uv.reshape(4, 2)
 
@@ -276,17 +281,21 @@ class Detector:
 
     # ------------------------------------------------------------------- parts
 
-    def tags(self, gray: np.ndarray, rois: list[tuple[int, int, int, int]] | None = None):
+    def tags(self, image: np.ndarray, rois: list[tuple[int, int, int, int]] | None = None):
         """Tag id -> (4, 2) image corners, found in ``rois`` (``(x0, y0, x1, y1)`` boxes)
-        or in the whole image: in a frame wider than 1500 px the whole-image search runs
-        at half size and each tag it finds is then located again at full size."""
+        or in the whole image (grey or BGR): in a frame wider than 1500 px the
+        whole-image search runs at half size and each tag it finds is then located again
+        at full size."""
+        cv2 = self.cv2
         found: dict[int, np.ndarray] = {}
+        H, W = image.shape[:2]
         if rois is None:
-            H, W = gray.shape
             if W <= 1500:
                 rois = [(0, 0, W, H)]
             else:
-                half = self.cv2.pyrDown(gray)
+                half = cv2.pyrDown(image)
+                if half.ndim == 3:
+                    half = cv2.cvtColor(half, cv2.COLOR_BGR2GRAY)
                 corners, ids, _ = self.aruco.detectMarkers(half)
                 rois = []
                 for c in corners if ids is not None else ():
@@ -296,7 +305,10 @@ class Detector:
                     x1, y1 = np.minimum(np.ceil(uv.max(axis=0) + pad), [W, H]).astype(int)
                     rois.append((int(x0), int(y0), int(x1), int(y1)))
         for x0, y0, x1, y1 in rois:
-            corners, ids, _ = self.aruco.detectMarkers(gray[y0:y1, x0:x1])
+            crop = image[y0:y1, x0:x1]
+            if crop.ndim == 3:
+                crop = cv2.cvtColor(crop, cv2.COLOR_BGR2GRAY)
+            corners, ids, _ = self.aruco.detectMarkers(crop)
             if ids is None:
                 continue
             for c, i in zip(corners, ids.ravel(), strict=True):
@@ -344,21 +356,28 @@ class Detector:
             bead = part if bead is None else cv2.bitwise_or(bead, part)
         return bead, cv2.inRange(hsv, *self._object_range)
 
-    def _blobs(self, mask: np.ndarray, scale: int, shape: tuple[int, ...]):
-        """Full-size boxes ``(x0, y0, x1, y1)`` around the blobs of a mask of 1/scale size."""
+    def _blobs(
+        self, mask: np.ndarray, scale: int, shape: tuple[int, ...], offset: tuple[int, int] = (0, 0)
+    ):
+        """Full-size boxes ``(x0, y0, x1, y1)`` around the blobs of a mask of 1/scale size
+        whose corner is at ``offset`` in the full image; specks of a pixel or two (sensor
+        noise) are skipped."""
         cv2 = self.cv2
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         H, W = shape[:2]
+        ox, oy = offset
         out = []
         for c in contours:
             x, y, w, h = cv2.boundingRect(c)
+            if w * h < 3:
+                continue
             pad = 2
             out.append(
                 (
-                    max(x * scale - pad, 0),
-                    max(y * scale - pad, 0),
-                    min((x + w) * scale + pad, W),
-                    min((y + h) * scale + pad, H),
+                    max(ox + x * scale - pad, 0),
+                    max(oy + y * scale - pad, 0),
+                    min(ox + (x + w) * scale + pad, W),
+                    min(oy + (y + h) * scale + pad, H),
                 )
             )
         return out
@@ -420,39 +439,42 @@ class Detector:
         bgr: np.ndarray | None,
         t: float = 0.0,
         rois: list[tuple[int, int, int, int]] | None = None,
+        region: tuple[int, int, int, int] | None = None,
     ) -> Detection:
-        """Everything one frame shows (``rois``: look for the robots' tags only there)."""
+        """Everything one frame shows. ``rois``: look for the robots' tags only there;
+        ``region``: look for beads and objects only in this box ``(x0, y0, x1, y1)``."""
         m = self.m
         nan_robots = np.full((2, 3), np.nan)
+        none = np.zeros((0, 2))
         if bgr is None:
-            return Detection(
-                t, nan_robots, np.zeros((0, 2)), np.full((m, 2), np.nan), (), status="no frame"
-            )
+            return Detection(t, nan_robots, none, np.full((m, 2), np.nan), (), status="no frame")
         H, W = bgr.shape[:2]
         if (W, H) != self.camera.size:
-            return Detection(
-                t,
-                nan_robots,
-                np.zeros((0, 2)),
-                np.full((m, 2), np.nan),
-                (),
-                status=f"frame is {W}x{H}, the calibration {self.camera.width}x{self.camera.height}",
-            )
+            status = f"frame is {W}x{H}, the calibration {self.camera.width}x{self.camera.height}"
+            return Detection(t, nan_robots, none, np.full((m, 2), np.nan), (), status=status)
         cv2 = self.cv2
-        gray = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-        tags = self.tags(gray, rois)
+        tags = self.tags(bgr, rois)
         robots = nan_robots.copy()
         for i, tag_id in enumerate(self.settings.robot_tags):
             if tag_id in tags:
                 tags[tag_id] = refine_corners(
-                    gray, tags[tag_id], self._cells, self.camera.K, self.camera.dist
+                    bgr, tags[tag_id], self._cells, self.camera.K, self.camera.dist
                 )
                 robots[i] = self.robot_pose(tags[tag_id])
-        # colour blobs found at half size, then measured at full size
-        small = cv2.resize(bgr, (W // 2, H // 2), interpolation=cv2.INTER_AREA)
-        bead_mask, obj_mask = self.colour_masks(small)
-        beads, bead_px = self.beads(bgr, self._blobs(bead_mask, 2, bgr.shape))
-        outlines, contours = self.objects(bgr, self._blobs(obj_mask, 2, bgr.shape))
+        # colour blobs found at half size (in the region), then measured at full size
+        x0, y0, x1, y1 = region or (0, 0, W, H)
+        x0, y0 = 2 * (x0 // 2), 2 * (y0 // 2)
+        x1, y1 = min(W, x1), min(H, y1)
+        w2, h2 = (x1 - x0) // 2, (y1 - y0) // 2
+        beads, bead_px, outlines, contours = none, none, [], []
+        if w2 > 0 and h2 > 0:
+            small = cv2.resize(
+                bgr[y0 : y0 + 2 * h2, x0 : x0 + 2 * w2], (w2, h2), interpolation=cv2.INTER_AREA
+            )
+            bead_mask, obj_mask = self.colour_masks(small)
+            offset = (x0, y0)
+            beads, bead_px = self.beads(bgr, self._blobs(bead_mask, 2, bgr.shape, offset))
+            outlines, contours = self.objects(bgr, self._blobs(obj_mask, 2, bgr.shape, offset))
         markers = order_beads(beads, robots[:, :2], m, self.tube_length)
         missing = [f"robot {i + 1}" for i in range(2) if not np.isfinite(robots[i, 0])]
         if not outlines:

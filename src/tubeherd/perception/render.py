@@ -99,6 +99,7 @@ def _ideal_lens(
     K0 = np.array([[f0, 0, (W0 - 1) / 2], [0, f0, (H0 - 1) / 2], [0, 0, 1]])
     mx = (f0 * xy[:, 0] + K0[0, 2]).reshape(H, W).astype(np.float32)
     my = (f0 * xy[:, 1] + K0[1, 2]).reshape(H, W).astype(np.float32)
+    mx, my = cv2.convertMaps(mx, my, cv2.CV_16SC2)  # fixed point: remaps 3x faster
     return K0, W0, H0, mx, my
 
 
@@ -308,8 +309,10 @@ def apply_effects(
     if e.blur > 0:
         out = cv2.GaussianBlur(out, (0, 0), e.blur)
     if e.noise > 0:
-        noisy = out.astype(np.float32) + rng.normal(0, e.noise, out.shape).astype(np.float32)
-        out = np.clip(noisy, 0, 255).astype(np.uint8)
+        cv2.setRNGSeed(int(rng.integers(2**31)))
+        noise = np.empty(out.shape, np.int16)
+        cv2.randn(noise, 0, e.noise)
+        out = cv2.add(out, noise, dtype=cv2.CV_8U)  # saturating
     if e.jpeg_quality > 0:
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(e.jpeg_quality)])
         out = cv2.imdecode(buf, cv2.IMREAD_COLOR)

@@ -313,10 +313,38 @@ class CameraPerception:
         fresh = all(tr.alive and tr.age(frame.t) <= s.bridge_time for tr in self.tracker.robots)
         search = not fresh or self._frames % s.search_every == 1 or s.search_every == 1
         rois = None if search else [det.robot_roi(p[:2]) for p in pred]
-        found = det.detect(frame.image, frame.t, rois)
-        if rois is not None and not np.all(np.isfinite(found.robots)):
+        region = None
+        if rois is not None and frame.t - self._objects_seen <= s.bridge_time:
+            region = self._region(pred)
+        found = det.detect(frame.image, frame.t, rois, region)
+        if rois is not None and (not np.all(np.isfinite(found.robots)) or not found.objects):
             found = det.detect(frame.image, frame.t, None)  # lost near the prediction: everywhere
         return found
+
+    def _region(self, robots: np.ndarray) -> tuple[int, int, int, int]:
+        """The image box that holds the tube (within L/2 of a robot, plus a margin) and the
+        objects as last seen (plus a margin): where the tracker looks for colour."""
+        det = self.detector
+        reach = det.tube_length / 2 + 0.04
+        pts = [
+            [x + a, y + b, 0.0]
+            for x, y in robots[:, :2]
+            for a in (-reach, reach)
+            for b in (-reach, reach)
+        ]
+        o = np.vstack(self._objects)
+        lo, hi = o.min(axis=0) - 0.05, o.max(axis=0) + 0.05
+        pts += [
+            [x, y, z]
+            for x in (lo[0], hi[0])
+            for y in (lo[1], hi[1])
+            for z in (0.0, det.object_height)
+        ]
+        uv = det.camera.project(np.array(pts))
+        W, H = det.camera.size
+        x0, y0 = np.clip(np.floor(uv.min(axis=0)).astype(int), 0, [W, H])
+        x1, y1 = np.clip(np.ceil(uv.max(axis=0)).astype(int) + 1, 0, [W, H])
+        return int(x0), int(y0), int(x1), int(y1)
 
     def _count(self, det: Detection, frame_markers: np.ndarray) -> None:
         c = self.counts

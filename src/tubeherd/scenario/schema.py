@@ -299,7 +299,7 @@ class Tracking(_Model):
         0.008, description="standard deviation of a detected heading, rad"
     )
     search_every: Annotated[int, Field(ge=1, le=1000)] = Field(
-        15,
+        30,
         description="between whole-frame tag searches the robots' tags are sought only near "
         "their predictions, frames, count",
     )
