@@ -275,24 +275,27 @@ def test_calibration_refuses_too_few_views_or_tags(scene):
         calibrate(board_views(cam, 6, seed=0), blank, sc.camera, (1.4, 0.8))
 
 
-def test_a_mission_through_the_camera_is_delivered_like_the_ideal_one(tmp_path):
-    """fig8b with the rendered camera, detector and tracker in the loop: delivered, with
-    stage times within 1.5 s of the ideal observation's (3.45 s and 4.35 s, measured)."""
-    from tubeherd.perception import make_sensor
-    from tubeherd.runner import run_mission
-
-    sc = load_scenario("fig8b")
-    plant, perception = make_sensor("camera", sc)
-    try:
-        s = run_mission(sc, plant=plant, perception=perception, seed=0).summary
-    finally:
-        plant.close()
+def test_a_mission_through_the_camera_is_delivered_like_the_ideal_one(tmp_path, capsys):
+    """``tubeherd run fig8b --perception camera``: the rendered camera, detector and tracker
+    in the loop deliver, with stage times within 1.5 s of the ideal observation's (3.45 s
+    and 4.35 s, measured)."""
+    out = tmp_path / "run"
+    argv = ["run", "fig8b", "--perception", "camera", "--quiet", "--no-figures", "--out", str(out)]
+    assert main(argv) == 0
+    s = json.loads((out / "summary.json").read_text())
     assert s["outcome"] == "delivered" and s["perception"] == "camera"
     assert s["times"]["envelop_s"] == pytest.approx(3.45, abs=1.5)
     assert s["times"]["transport_s"] == pytest.approx(4.35, abs=1.5)
     stats = s["perception_stats"]
     assert min(stats["robot_detection_rate"]) == 1.0 and stats["bead_detection_rate"] > 0.9
     assert s["solver"]["stale_stops"] == 0
+
+
+def test_the_camera_refuses_the_ideal_observations_faults(tmp_path, capsys):
+    argv = ["run", "fig8b", "--perception", "camera", "--set", "simulation.latency=2"]
+    assert main([*argv, "--out", str(tmp_path / "x")]) == 2
+    assert "simulation.latency is a fault of the ideal observation" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
 
 
 @pytest.fixture(scope="module")
@@ -397,3 +400,20 @@ def test_the_camera_commands_refuse_bad_input_with_exit_2(rig, tmp_path, capsys,
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_the_transport_stage_stops_too_when_the_robots_are_stale():
+    from dataclasses import replace
+
+    from tubeherd.control.stages import TransportController
+
+    sc = load_scenario("fig8b")
+    with World(sc) as world:
+        obs = world.reset(0)
+    ctrl = TransportController(sc)
+    fresh = replace(obs, age={"robots": 0.3})
+    stale = replace(obs, age={"robots": 0.6})
+    assert ctrl.step(stale).is_stop and ctrl.last.fallback == "stale"
+    assert ctrl.stats.stale_stops == 1 and ctrl.stats.n_solves == 0
+    ctrl.step(fresh)
+    assert ctrl.last.fallback != "stale" and ctrl.stats.n_solves >= 1

@@ -85,25 +85,12 @@ def draw_detection(
             scale,
             cv2.LINE_AA,
         )
-    label = f"t = {det.t:.2f} s  {det.status}"
-    cv2.putText(
-        out,
-        label,
-        (10 * scale, 24 * scale),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.6 * scale,
-        (0, 0, 0),
-        3 * scale,
-        cv2.LINE_AA,
-    )
-    cv2.putText(
-        out,
-        label,
-        (10 * scale, 24 * scale),
-        cv2.FONT_HERSHEY_SIMPLEX,
-        0.6 * scale,
-        (255, 255, 255),
-        scale,
-        cv2.LINE_AA,
-    )
+    _text(out, f"t = {det.t:.2f} s  {det.status}", (10 * scale, 24 * scale), 0.6 * scale, scale)
     return out
+
+
+def _text(out: np.ndarray, text: str, org: tuple[int, int], size: float, scale: int) -> None:
+    """White text with a black halo, readable on any background."""
+    cv2 = require_cv2()
+    for colour, width in (((0, 0, 0), 3 * scale), ((255, 255, 255), scale)):
+        cv2.putText(out, text, org, cv2.FONT_HERSHEY_SIMPLEX, size, colour, width, cv2.LINE_AA)

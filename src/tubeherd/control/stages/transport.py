@@ -269,16 +269,16 @@ class TransportController(MPCController):
         T_z = obs.receptacle.center
         q = fill_markers(obs.markers, obs.chi, None)
         theta = relative_orientation(p_t, obs.chi, q, use_eq10=True)
+        fields = {
+            "p_t": p_t,
+            "r_t": r_t,
+            "distance": float(np.linalg.norm(p_t - T_z)),
+            "theta": theta,
+            "alpha_theta": 0.0,
+            "steer_active": False,
+        }
         if stale:
-            return self._stale_stop(
-                p_t=p_t,
-                r_t=r_t,
-                distance=float(np.linalg.norm(p_t - T_z)),
-                theta=theta,
-                alpha_theta=0.0,
-                steer_active=False,
-                n_obstacles=0,
-            )
+            return self._stale_stop(**fields, n_obstacles=0)
         res, fallback = None, ""
         n_obs = self.last.n_obstacles if self.last else 0
         solved = self._due()
@@ -302,16 +302,4 @@ class TransportController(MPCController):
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)
-        return self._record(
-            solved,
-            res,
-            fallback,
-            "p_t",
-            p_t=p_t,
-            r_t=r_t,
-            distance=float(np.linalg.norm(p_t - T_z)),
-            theta=theta,
-            alpha_theta=0.0,
-            steer_active=False,
-            n_obstacles=n_obs,
-        )
+        return self._record(solved, res, fallback, "p_t", **fields, n_obstacles=n_obs)
