@@ -62,6 +62,15 @@ _EXPORTS = {
     "Latency": "tubeherd.plants",
     "CommandClip": "tubeherd.plants",
     "ActuationLag": "tubeherd.plants",
+    # the top-view camera (the extra tubeherd[camera])
+    "CameraModel": "tubeherd.perception.camera",
+    "Frame": "tubeherd.perception.camera",
+    "CameraPlant": "tubeherd.perception.render",
+    "SceneRenderer": "tubeherd.perception.render",
+    "Detector": "tubeherd.perception.detect",
+    "CameraPerception": "tubeherd.perception.track",
+    "load_calibration": "tubeherd.perception.calibrate",
+    "make_sensor": "tubeherd.perception",
     # avoidance
     "AvoidanceMethod": "tubeherd.avoidance",
     "register_avoidance": "tubeherd.avoidance",

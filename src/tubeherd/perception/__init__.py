@@ -20,30 +20,13 @@ OpenCV is the extra ``tubeherd[camera]``: :func:`require_cv2` says how to instal
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
-from types import ModuleType
 from typing import Any
 
 from tubeherd.errors import InputError
+from tubeherd.perception.opencv import require_cv2
 
 __all__ = ["SENSORS", "make_sensor", "register_sensor", "require_cv2"]
-
-
-def require_cv2() -> ModuleType:
-    """OpenCV (4.7 or newer: the ArUco classes), or InputError with the install hint."""
-    try:
-        cv2 = importlib.import_module("cv2")
-    except ImportError:
-        raise InputError(
-            "the camera needs OpenCV: pip install 'tubeherd[camera]' (opencv-python-headless)"
-        ) from None
-    if not hasattr(getattr(cv2, "aruco", None), "ArucoDetector"):
-        raise InputError(
-            f"the camera needs OpenCV 4.7 or newer (cv2.aruco.ArucoDetector); found "
-            f"{cv2.__version__}: pip install 'tubeherd[camera]'"
-        )
-    return cv2
 
 
 def _ideal(scenario: Any) -> tuple[Any, Any]:

@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 
 from tubeherd.errors import InputError
-from tubeherd.perception import require_cv2
 from tubeherd.perception.camera import CameraModel
 from tubeherd.perception.detect import refine_corners
+from tubeherd.perception.opencv import require_cv2
 from tubeherd.perception.rig import (
     BOARD,
     BoardSpec,

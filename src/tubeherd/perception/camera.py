@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from tubeherd.perception import require_cv2
+from tubeherd.perception.opencv import require_cv2
 
 __all__ = ["CameraModel", "Frame", "rotation_from_tilt"]
 

@@ -78,7 +78,7 @@ def _scenario(args: argparse.Namespace) -> Any:
 
 
 def _read_image(path: Path) -> np.ndarray | None:
-    from tubeherd.perception import require_cv2
+    from tubeherd.perception.opencv import require_cv2
 
     cv2 = require_cv2()
     data = np.fromfile(str(path), dtype=np.uint8) if path.is_file() else np.zeros(0, np.uint8)
@@ -99,11 +99,12 @@ def _image_files(paths: list[str]) -> list[Path]:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """Calibrate from board images and a floor image; write the calibration YAML."""
-    from tubeherd.cli import _out_path
     from tubeherd.perception.calibrate import calibrate
 
     sc = _scenario(args)
-    out = _out_path(args.out, (".yaml", ".yml"))
+    out = Path(args.out)
+    if out.suffix.lower() not in (".yaml", ".yml"):
+        raise InputError(f"--out {args.out}: expected a file ending in .yaml or .yml")
     files = _image_files(args.board)
     images = []
     for f in files:
@@ -134,7 +135,7 @@ def frames_of(source: str, fps: float) -> Iterator[tuple[int, float, np.ndarray 
     """``(index, t, image or None, name)`` of each frame of a video file or an image folder
     (an unreadable image in a folder is a None image); InputError when the source cannot
     be read at all."""
-    from tubeherd.perception import require_cv2
+    from tubeherd.perception.opencv import require_cv2
 
     cv2 = require_cv2()
     p = Path(source)
@@ -164,11 +165,10 @@ def frames_of(source: str, fps: float) -> Iterator[tuple[int, float, np.ndarray 
 
 def cmd_track(args: argparse.Namespace) -> int:
     """Detect and track in every frame; write observations.jsonl and track.gif."""
-    from tubeherd.cli import _out_dir
-    from tubeherd.perception import require_cv2
     from tubeherd.perception.calibrate import load_calibration
     from tubeherd.perception.camera import Frame
     from tubeherd.perception.draw import draw_detection
+    from tubeherd.perception.opencv import require_cv2
     from tubeherd.perception.track import CameraPerception
     from tubeherd.runner import _jsonable, observation_record
 
@@ -188,7 +188,7 @@ def cmd_track(args: argparse.Namespace) -> int:
         raise InputError(f"--fps {args.fps}: must be positive")
     if args.max_frames is not None and args.max_frames < 1:
         raise InputError(f"--max-frames {args.max_frames}: must be at least 1")
-    out = _out_dir(args.out)
+    out = Path(args.out)  # made once the input is known good (an OSError: exit 2)
     frames = frames_of(args.video, fps)
     first = next(frames)
     image = first[2]

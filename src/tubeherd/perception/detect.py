@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from tubeherd.perception import require_cv2
 from tubeherd.perception.camera import CameraModel
+from tubeherd.perception.opencv import require_cv2
 from tubeherd.perception.rig import aruco_dictionary
 
 __all__ = ["Detection", "Detector", "order_beads", "refine_corners"]

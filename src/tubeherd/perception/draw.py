@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from tubeherd.core import Observation
-from tubeherd.perception import require_cv2
 from tubeherd.perception.camera import CameraModel
 from tubeherd.perception.detect import Detection
+from tubeherd.perception.opencv import require_cv2
 
 __all__ = ["draw_detection"]
 

@@ -27,8 +27,8 @@ import numpy as np
 
 from tubeherd.core import Command, Observation
 from tubeherd.errors import InputError
-from tubeherd.perception import require_cv2
 from tubeherd.perception.camera import CameraModel, Frame
+from tubeherd.perception.opencv import require_cv2
 from tubeherd.perception.rig import BoardSpec, corner_tag_centres, tag_cells, tag_frame
 from tubeherd.plants.wrappers import PlantWrapper
 
