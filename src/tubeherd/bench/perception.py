@@ -198,6 +198,7 @@ def bench_perception(states: int = 20, closed: bool = False, quiet: bool = False
                 sc.tube.markers,
                 sc.tube.length,
                 max(o.height for o in sc.objects),
+                sc.arena.rect,
             )
             for i in idx:
                 _restore(world, rec[i])
@@ -246,7 +247,7 @@ def bench_perception(states: int = 20, closed: bool = False, quiet: bool = False
 
     # Time per 1080p frame: detect + track, and the baseline (whole-frame search every frame).
     res = RESOLUTIONS[1]
-    per_frame, baseline, rendered = [], [], []
+    per_frame, baseline, rendered, searched = [], [], [], []
     for n in names:
         sc = scen[n]
         world = World(sc)
@@ -271,6 +272,7 @@ def bench_perception(states: int = 20, closed: bool = False, quiet: bool = False
             t0 = time.perf_counter()
             perc.perceive(f)
             per_frame.append(1e3 * (time.perf_counter() - t0))
+        searched += perc.searched
         det = perc.detector
         for f in frames:
             t0 = time.perf_counter()
@@ -280,6 +282,11 @@ def bench_perception(states: int = 20, closed: bool = False, quiet: bool = False
         "resolution": f"{res[0]}x{res[1]}",
         "frames": len(per_frame),
         "detect_track_ms": _stats(per_frame),
+        "detect_track_mean_ms": float(np.mean(per_frame)),
+        "tracking_frames_ms": _stats(
+            [t for t, w in zip(per_frame, searched, strict=True) if not w]
+        ),
+        "search_frames_ms": _stats([t for t, w in zip(per_frame, searched, strict=True) if w]),
         "baseline_whole_frame_ms": _stats(baseline),
         "render_ms": _stats(rendered),
         "render_clean_ms": {k: _stats(v) for k, v in render_ms.items()},
@@ -377,7 +384,16 @@ def _print(r: dict[str, Any]) -> None:
     print(
         f"time per {t['resolution']} frame on one core ({t['frames']} frames, p50 / p95 / max ms):"
     )
-    print(f"  detect + track            : {_fmt(t['detect_track_ms'], 1)}")
+    print(
+        f"  detect + track            : {_fmt(t['detect_track_ms'], 1)} (mean {t['detect_track_mean_ms']:.1f})"
+    )
+    print(
+        f"    near the tracks         : {_fmt(t['tracking_frames_ms'], 1)} ({t['tracking_frames_ms']['n']} frames)"
+    )
+    print(
+        f"    whole-frame search      : {_fmt(t['search_frames_ms'], 1)} ({t['search_frames_ms']['n']} "
+        "frames: the first of each sequence, then every 30th or on a loss)"
+    )
     print(
         f"  baseline, no tracking     : {_fmt(t['baseline_whole_frame_ms'], 1)} (whole-frame tag search every frame)"
     )

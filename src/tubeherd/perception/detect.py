@@ -243,6 +243,9 @@ class Detector:
         L, m (for ordering the beads).
     object_height : float
         Height of the objects' top face, m.
+    arena : Rect, optional
+        The walled arena: a whole-frame search looks only at its image (default: the
+        whole image).
     """
 
     def __init__(
@@ -252,6 +255,7 @@ class Detector:
         m: int = 3,
         tube_length: float = 0.30,
         object_height: float = 0.03,
+        arena: Any = None,
     ) -> None:
         cv2 = self.cv2 = require_cv2()
         self.camera, self.settings = camera, settings
@@ -269,6 +273,19 @@ class Detector:
         self.object_area = settings.object_min_area / camera.metres_per_pixel(object_height) ** 2
         C = camera.center
         self.nadir = camera.project(np.array([[C[0], C[1], 0.0]]))[0]
+        W, H = camera.size
+        self.search_box = (0, 0, W, H)
+        if arena is not None:  # everything sought lies inside the walls
+            pts = [
+                [x, y, z]
+                for x in (arena.xmin, arena.xmax)
+                for y in (arena.ymin, arena.ymax)
+                for z in (0.0, settings.robot_tag_height)
+            ]
+            uv = camera.project(np.array(pts))
+            x0, y0 = np.clip(np.floor(uv.min(axis=0)).astype(int) - 8, 0, [W, H])
+            x1, y1 = np.clip(np.ceil(uv.max(axis=0)).astype(int) + 8, 0, [W, H])
+            self.search_box = (int(x0), int(y0), int(x1), int(y1))
         lo, hi = settings.bead_hue
         v = settings.min_value
         sat = settings.min_saturation
@@ -281,25 +298,32 @@ class Detector:
 
     # ------------------------------------------------------------------- parts
 
-    def tags(self, image: np.ndarray, rois: list[tuple[int, int, int, int]] | None = None):
+    def tags(
+        self,
+        image: np.ndarray,
+        rois: list[tuple[int, int, int, int]] | None = None,
+        box: tuple[int, int, int, int] | None = None,
+    ):
         """Tag id -> (4, 2) image corners, found in ``rois`` (``(x0, y0, x1, y1)`` boxes)
-        or in the whole image (grey or BGR): in a frame wider than 1500 px the
-        whole-image search runs at half size and each tag it finds is then located again
-        at full size."""
+        or in the ``box`` (default the whole image; grey or BGR): a box wider than
+        1000 px is searched at half size and each tag found is then located again at
+        full size."""
         cv2 = self.cv2
         found: dict[int, np.ndarray] = {}
         H, W = image.shape[:2]
         if rois is None:
-            if W <= 1500:
-                rois = [(0, 0, W, H)]
+            bx0, by0, bx1, by1 = box or (0, 0, W, H)
+            if bx1 - bx0 <= 1000:
+                rois = [(bx0, by0, bx1, by1)]
             else:
-                half = cv2.pyrDown(image)
+                bx0, by0 = 2 * (bx0 // 2), 2 * (by0 // 2)
+                half = cv2.pyrDown(image[by0:by1, bx0:bx1])
                 if half.ndim == 3:
                     half = cv2.cvtColor(half, cv2.COLOR_BGR2GRAY)
                 corners, ids, _ = self.aruco.detectMarkers(half)
                 rois = []
                 for c in corners if ids is not None else ():
-                    uv = c.reshape(4, 2) * 2 + 0.5
+                    uv = c.reshape(4, 2) * 2 + 0.5 + [bx0, by0]
                     pad = 0.5 * float(np.ptp(uv, axis=0).max())
                     x0, y0 = np.maximum(np.floor(uv.min(axis=0) - pad), 0).astype(int)
                     x1, y1 = np.minimum(np.ceil(uv.max(axis=0) + pad), [W, H]).astype(int)
@@ -453,7 +477,7 @@ class Detector:
             status = f"frame is {W}x{H}, the calibration {self.camera.width}x{self.camera.height}"
             return Detection(t, nan_robots, none, np.full((m, 2), np.nan), (), status=status)
         cv2 = self.cv2
-        tags = self.tags(bgr, rois)
+        tags = self.tags(bgr, rois, self.search_box)
         robots = nan_robots.copy()
         for i, tag_id in enumerate(self.settings.robot_tags):
             if tag_id in tags:
@@ -462,7 +486,7 @@ class Detector:
                 )
                 robots[i] = self.robot_pose(tags[tag_id])
         # colour blobs found at half size (in the region), then measured at full size
-        x0, y0, x1, y1 = region or (0, 0, W, H)
+        x0, y0, x1, y1 = region or self.search_box
         x0, y0 = 2 * (x0 // 2), 2 * (y0 // 2)
         x1, y1 = min(W, x1), min(H, y1)
         w2, h2 = (x1 - x0) // 2, (y1 - y0) // 2

@@ -249,6 +249,7 @@ class CameraPerception:
             scenario.tube.markers,
             scenario.tube.length,
             max(o.height for o in scenario.objects),
+            scenario.arena.rect,
         )
         pieces = tuple(
             np.asarray(p, float) for ob in scenario.obstacles for p in obstacle_pieces(ob)
@@ -274,6 +275,9 @@ class CameraPerception:
             0,
         )
         self.times: list[float] = []
+        #: per frame with an image: whether the whole frame was searched (else only
+        #: near the tracks)
+        self.searched: list[bool] = []
 
     def perceive(self, sensed: Frame) -> Observation:
         """The observation of one frame, stamped with its capture time."""
@@ -319,6 +323,8 @@ class CameraPerception:
         found = det.detect(frame.image, frame.t, rois, region)
         if rois is not None and (not np.all(np.isfinite(found.robots)) or not found.objects):
             found = det.detect(frame.image, frame.t, None)  # lost near the prediction: everywhere
+            rois = None
+        self.searched.append(rois is None)
         return found
 
     def _region(self, robots: np.ndarray) -> tuple[int, int, int, int]:
