@@ -417,3 +417,47 @@ def test_the_transport_stage_stops_too_when_the_robots_are_stale():
     assert ctrl.stats.stale_stops == 1 and ctrl.stats.n_solves == 0
     ctrl.step(fresh)
     assert ctrl.last.fallback != "stale" and ctrl.stats.n_solves >= 1
+
+
+def test_bench_perception_is_a_benchmark_target(capsys):
+    assert main(["bench", "perception", "--runs", "0"]) == 2
+    assert "--runs 0" in capsys.readouterr().err
+
+
+def test_the_estimators_learn_only_from_measured_observations():
+    """A camera's prediction across a lost frame (robots' or objects' age > 0) is not a
+    sample of eq. (2) or (6): the controllers compare the next measured observation with
+    the last measured one."""
+    from dataclasses import replace
+
+    from tubeherd.control.stages import TransportController
+
+    sc = load_scenario("fig8b")
+    with World(sc) as world:
+        obs0 = world.reset(0)
+        obs1 = world.step(np.array([0.05, 0.0, 0.05, 0.0]))
+    env = EnvelopingController(sc)
+    env.step(obs0)
+    env.step(replace(obs1, age={"robots": 0.15}))
+    assert env._prev is obs0
+    env.step(obs1)
+    assert env._prev is obs1
+    tra = TransportController(sc)
+    tra.step(obs0)
+    tra.step(replace(obs1, age={"robots": 0.0, "objects": 0.15}))
+    assert tra._prev is obs0
+
+
+def test_a_hidden_object_keeps_its_last_outline_and_says_how_old_it_is(scene):
+    sc, world, renderers, states = scene
+    res = RESOLUTIONS[0]
+    cam = renderers[res].camera
+    obs, images = states[0]
+    perc = CameraPerception.from_scenario(sc, cam)
+    o0 = perc.perceive(Frame(0.0, images[res]))
+    floor = tuple(int(c) for c in images[res][5, images[res].shape[1] // 2])
+    p_t, r_t = minimum_enclosing_circle(obs.object_outline)
+    hidden = _paint(images[res], cam, p_t, 0.015, r_t + 0.02, floor)
+    o1 = perc.perceive(Frame(0.15, hidden))
+    assert not perc.last.objects and o1.age["objects"] == pytest.approx(0.15)
+    assert np.abs(np.vstack(o1.objects) - np.vstack(o0.objects)).max() < 1e-3  # at rest

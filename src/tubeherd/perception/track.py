@@ -4,8 +4,9 @@ Each robot and each bead place q_j has a constant-velocity Kalman filter (positi
 velocity per axis; the robots' heading too, its innovation wrapped to (-pi, pi]). A
 detection is gated: farther than ``tracking.gate`` (or ``heading_gate``) from its
 track's prediction it is rejected, unless the track is lost. A track without a
-detection is predicted for ``bridge_time`` (robots) or ``marker_bridge_time`` (beads);
-after that a robot is held where it was last seen and a bead becomes a NaN row. The
+detection is predicted for ``bridge_time`` (robots, and the objects' outlines, moved with
+their centre's track) or ``marker_bridge_time`` (beads); after that a robot or object is
+held where it was last seen and a bead becomes a NaN row. The
 observation says how old each part is (``age``: seconds since its last detection, inf
 before the first); the controller stops the robots when theirs passes
 ``controller.stale_limit``.
@@ -269,6 +270,11 @@ class CameraPerception:
         self._frames = 0
         self._objects: tuple[np.ndarray, ...] = self.objects_prior
         self._objects_seen = -math.inf
+        s = self.tracking
+        self._object_track = Track(
+            np.full(2, s.acceleration), np.full(2, s.position_noise), np.zeros(2, bool)
+        )
+        self._object_centre: np.ndarray | None = None
         self.last: Detection | None = None
         self.counts = dict.fromkeys(
             ("frames", "lost_frames", "robot_1", "robot_2", "object", "beads_seen", "beads_hidden"),
@@ -287,8 +293,7 @@ class CameraPerception:
         t = float(sensed.t)
         det = self._detect(sensed)
         robots, markers, age, frame_markers = self.tracker.update(det)
-        if det.objects:
-            self._objects, self._objects_seen = det.objects, t
+        self._objects = self._track_objects(det, t)
         age["objects"] = t - self._objects_seen
         if self.robots_prior is not None:
             unseen = ~np.isfinite(robots[:, 0])
@@ -306,6 +311,29 @@ class CameraPerception:
             arena=self.arena,
             age=age,
         )
+
+    def _track_objects(self, det: Detection, t: float) -> tuple[np.ndarray, ...]:
+        """The objects' outlines: as detected, or the last ones moved with the constant-
+        velocity track of their centre for ``bridge_time``, then held."""
+        tr = self._object_track
+        s = self.tracking
+        if det.objects:
+            centre = np.vstack(det.objects).mean(axis=0)
+            if tr.alive and np.linalg.norm(tr.innovation(centre)) > 2 * s.gate:
+                tr.x = None  # a jump (another blob, or the object first seen): start again
+            tr.update(centre, t)
+            self._objects_seen = t
+            self._object_centre = centre
+            return det.objects
+        if not tr.alive or self._object_centre is None:
+            return self._objects
+        coast = tr.age(t) <= s.bridge_time
+        pred = tr.predict(t, coast=coast)
+        if not coast:
+            tr.stop()
+        shift = pred - self._object_centre
+        self._object_centre = pred
+        return tuple(o + shift for o in self._objects)
 
     def _detect(self, frame: Frame) -> Detection:
         s = self.tracking

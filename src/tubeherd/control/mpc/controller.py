@@ -232,8 +232,15 @@ class MPCController:
         """No way back by default."""
         return None
 
-    def _learn(self, obs: Observation, points: np.ndarray) -> None:
-        """Feed the estimator with the motion since the previous observation."""
+    def _learn(self, obs: Observation, points: np.ndarray, parts: tuple[str, ...] = ()) -> None:
+        """Feed the estimator with the motion since the previous observation that was
+        measured: an observation whose robots or whose ``parts`` (names of
+        ``Observation.age``) are older than the observation itself (a camera's
+        prediction across a lost frame or tag) teaches nothing, and the next measured one
+        is compared with the last measured one."""
+        age = obs.age
+        if age.get("robots", 0.0) > 0 or any(age.get(k, 0.0) > 0 for k in parts):
+            return
         if self._prev is not None and self._prev_points is not None:
             self.estimator.update(points - self._prev_points, obs.psi - self._prev.psi)
         self._prev, self._prev_points = obs, points

@@ -292,7 +292,7 @@ class EnvelopingController(MPCController):
         q = fill_markers(obs.markers, obs.chi, predicted)
         stale = self._stale(obs)
         if not stale:
-            self._learn(obs, obs.markers.reshape(-1))
+            self._learn(obs, _measured(obs).reshape(-1))
         p_t, r_t = object_circle(obs)
         chi = obs.chi
         p_v = virtual_center(chi, q)
@@ -354,3 +354,13 @@ class EnvelopingController(MPCController):
             steer_active=steer,
             n_obstacles=n_obs,
         )
+
+
+def _measured(obs: Observation) -> np.ndarray:
+    """The markers of this observation that were measured: NaN rows for those that a
+    camera's tracker predicted (``age["marker_j"] > 0``)."""
+    q = np.array(obs.markers, dtype=float)
+    for j in range(len(q)):
+        if obs.age.get(f"marker_{j + 1}", 0.0) > 0:
+            q[j] = np.nan
+    return q

@@ -265,7 +265,7 @@ class TransportController(MPCController):
         p_t, r_t = object_circle(obs)
         stale = self._stale(obs)
         if not stale:
-            self._learn(obs, p_t)
+            self._learn(obs, p_t, ("objects",))
         T_z = obs.receptacle.center
         q = fill_markers(obs.markers, obs.chi, None)
         theta = relative_orientation(p_t, obs.chi, q, use_eq10=True)
