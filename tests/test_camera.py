@@ -176,19 +176,26 @@ def _paint(image, camera, xy, z, radius_m, colour):
     return out
 
 
+def _tracked_start(scene):
+    """The first state at 720p: its truth, image, the floor's colour, and a perception
+    that has seen it."""
+    sc, world, renderers, states = scene
+    cam = renderers[RESOLUTIONS[0]].camera
+    obs, images = states[0]
+    image = images[RESOLUTIONS[0]]
+    perc = CameraPerception.from_scenario(sc, cam)
+    first = perc.perceive(Frame(0.0, image))
+    floor = tuple(int(c) for c in image[5, image.shape[1] // 2])
+    return cam, obs, image, floor, perc, first
+
+
 def test_a_bead_hidden_in_a_rendered_frame_is_bridged_then_becomes_nan(scene):
     """The middle bead painted over with the floor's grey (as the object hides it): the
     frame's detection has it NaN and q_1, q_3 in place; the tracker predicts it for
     marker_bridge_time (0.3 s: two frames of 0.15 s), then reports NaN."""
-    sc, world, renderers, states = scene
-    res = RESOLUTIONS[0]
-    cam = renderers[res].camera
-    obs, images = states[0]
-    perc = CameraPerception.from_scenario(sc, cam)
-    o = perc.perceive(Frame(0.0, images[res]))
+    cam, obs, image, floor, perc, o = _tracked_start(scene)
     assert np.abs(o.markers - obs.markers).max() < 3e-3
-    floor = tuple(int(c) for c in images[res][5, images[res].shape[1] // 2])
-    hidden = _paint(images[res], cam, obs.markers[1], 0.01, 0.009, floor)
+    hidden = _paint(image, cam, obs.markers[1], 0.01, 0.009, floor)
     ages = []
     for k in range(1, 5):
         o = perc.perceive(Frame(0.15 * k, hidden))
@@ -449,15 +456,9 @@ def test_the_estimators_learn_only_from_measured_observations():
 
 
 def test_a_hidden_object_keeps_its_last_outline_and_says_how_old_it_is(scene):
-    sc, world, renderers, states = scene
-    res = RESOLUTIONS[0]
-    cam = renderers[res].camera
-    obs, images = states[0]
-    perc = CameraPerception.from_scenario(sc, cam)
-    o0 = perc.perceive(Frame(0.0, images[res]))
-    floor = tuple(int(c) for c in images[res][5, images[res].shape[1] // 2])
+    cam, obs, image, floor, perc, o0 = _tracked_start(scene)
     p_t, r_t = minimum_enclosing_circle(obs.object_outline)
-    hidden = _paint(images[res], cam, p_t, 0.015, r_t + 0.02, floor)
+    hidden = _paint(image, cam, p_t, 0.015, r_t + 0.02, floor)
     o1 = perc.perceive(Frame(0.15, hidden))
     assert not perc.last.objects and o1.age["objects"] == pytest.approx(0.15)
     assert np.abs(np.vstack(o1.objects) - np.vstack(o0.objects)).max() < 1e-3  # at rest
