@@ -70,6 +70,15 @@ _EXPORTS = {
     "RobotEndpoint": "tubeherd.plants.hardware",
     "load_rig": "tubeherd.plants.hardware",
     "run_live": "tubeherd.plants.hardware",
+    # the top-view camera (the extra tubeherd[camera])
+    "CameraModel": "tubeherd.perception.camera",
+    "Frame": "tubeherd.perception.camera",
+    "CameraPlant": "tubeherd.perception.render",
+    "SceneRenderer": "tubeherd.perception.render",
+    "Detector": "tubeherd.perception.detect",
+    "CameraPerception": "tubeherd.perception.track",
+    "load_calibration": "tubeherd.perception.calibrate",
+    "make_sensor": "tubeherd.perception",
     # avoidance
     "AvoidanceMethod": "tubeherd.avoidance",
     "register_avoidance": "tubeherd.avoidance",

@@ -161,16 +161,30 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = _load(args.scenario, overrides)
     out = _run_dir(args.out, sc.name)
     until = None if args.until == "delivered" else args.until
-    with live_observer(args) as live, _progress(args.quiet, sc.simulation.time_limit) as progress:
-        result = run_mission(
-            sc,
-            seed=args.seed,
-            out_dir=out,
-            until=until,
-            progress=progress,
-            scenario_path=str(args.scenario),
-            observer=live,
-        )
+    plant, perception = None, None
+    if getattr(args, "perception", "ideal") != "ideal":
+        from tubeherd.perception import make_sensor
+
+        plant, perception = make_sensor(args.perception, sc)
+    try:
+        with (
+            live_observer(args) as live,
+            _progress(args.quiet, sc.simulation.time_limit) as progress,
+        ):
+            result = run_mission(
+                sc,
+                plant=plant,
+                perception=perception,
+                seed=args.seed,
+                out_dir=out,
+                until=until,
+                progress=progress,
+                scenario_path=str(args.scenario),
+                observer=live,
+            )
+    finally:
+        if plant is not None:
+            plant.close()
     s = result.summary
     figures = [] if args.no_figures else make_figures(out / LOG_NAME, out)
     if not args.quiet:
@@ -313,6 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
     from tubeherd.avoidance import AVOIDANCE
     from tubeherd.bench import TARGETS as BENCH_TARGETS
     from tubeherd.control.mpc.backends import BACKENDS
+    from tubeherd.perception import SENSORS
+    from tubeherd.perception.cli import add_commands as add_camera_commands
+    from tubeherd.plants.hardware.cli import add_commands as add_robot_commands
     from tubeherd.viz.mcap_cli import add_commands
 
     p = argparse.ArgumentParser(
@@ -372,6 +389,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument("--no-figures", action="store_true", help="write the log and summary only")
     q.add_argument("--quiet", action="store_true", help="no progress bar, no report")
+    q.add_argument(
+        "--perception",
+        choices=sorted(SENSORS),
+        default="ideal",
+        help="what the controller sees: the simulator's ideal observation (default) or the "
+        "rendered top-view camera's frames through the detector and tracker",
+    )
     overrides(q)
     q.set_defaults(func=cmd_run)
 
@@ -421,9 +445,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.set_defaults(func=cmd_schema)
 
-    from tubeherd.plants.hardware.cli import add_commands as add_robot_commands
-
     add_robot_commands(sub, overrides)
+    add_camera_commands(sub)
 
     q = sub.add_parser("bench", help="benchmarks that print figures")
     q.add_argument("target", choices=list(BENCH_TARGETS))

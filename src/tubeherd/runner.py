@@ -448,6 +448,9 @@ def run_mission(
         has_truth,
         time.perf_counter() - wall0,
     )
+    summary["perception"] = str(getattr(perception, "name", "ideal"))
+    if callable(getattr(perception, "summary", None)):
+        summary["perception_stats"] = perception.summary()
     report = getattr(plant, "report", None)
     if callable(report):  # a plant's own figures (a live plant's latency and periods)
         summary.update(report())
@@ -639,6 +642,7 @@ def _summary(
             "retries_ok": stats.retries_ok,
             "plan_fallbacks": stats.plan_fallbacks,
             "safe_stops": stats.safe_stops,
+            "stale_stops": stats.stale_stops,
             "iteration_limit": sum(i >= sc.controller.max_iter for i in stats.iterations),
         },
         "prediction_error": {
