@@ -15,6 +15,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from tubeherd import __version__
+from tubeherd.console import Progress as _progress
+from tubeherd.console import out_dir as _out_dir
+from tubeherd.console import print_summary as _print_summary
 from tubeherd.errors import InputError, ScenarioError
 
 #: The default mission (a scenario shipped with tubeherd).
@@ -52,15 +55,6 @@ def _load(path: str, overrides: Sequence[str] = ()):  # noqa: ANN202
     from tubeherd.scenario import load_scenario
 
     return load_scenario(path, overrides)
-
-
-def _out_dir(path: str | Path, flag: str = "--out") -> Path:
-    """An output folder that can be made: neither it nor any existing parent is a file."""
-    p = Path(path)
-    for q in (p, *p.parents):
-        if q.exists() and not q.is_dir():
-            raise InputError(f"{flag} {path}: {q} is a file, not a folder")
-    return p
 
 
 def _out_path(path: str | Path, suffixes: tuple[str, ...]) -> Path:
@@ -156,6 +150,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     """Run one mission in simulation: exit 0 delivered (or enveloped with --until envelop),
     1 failed."""
     from tubeherd.runner import LOG_NAME, SUMMARY_NAME, run_mission
+    from tubeherd.viz.mcap_cli import live_observer
     from tubeherd.viz.report import make_figures
 
     overrides = list(args.set or ())
@@ -166,15 +161,30 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = _load(args.scenario, overrides)
     out = _run_dir(args.out, sc.name)
     until = None if args.until == "delivered" else args.until
-    with _progress(args.quiet, sc.simulation.time_limit) as progress:
-        result = run_mission(
-            sc,
-            seed=args.seed,
-            out_dir=out,
-            until=until,
-            progress=progress,
-            scenario_path=str(args.scenario),
-        )
+    plant, perception = None, None
+    if getattr(args, "perception", "ideal") != "ideal":
+        from tubeherd.perception import make_sensor
+
+        plant, perception = make_sensor(args.perception, sc)
+    try:
+        with (
+            live_observer(args) as live,
+            _progress(args.quiet, sc.simulation.time_limit) as progress,
+        ):
+            result = run_mission(
+                sc,
+                plant=plant,
+                perception=perception,
+                seed=args.seed,
+                out_dir=out,
+                until=until,
+                progress=progress,
+                scenario_path=str(args.scenario),
+                observer=live,
+            )
+    finally:
+        if plant is not None:
+            plant.close()
     s = result.summary
     figures = [] if args.no_figures else make_figures(out / LOG_NAME, out)
     if not args.quiet:
@@ -201,58 +211,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
     for p in written:
         print(f"wrote {p}")
     return 0
-
-
-class _progress:
-    """A rich progress bar of simulated time, labelled with the stage."""
-
-    def __init__(self, quiet: bool, total: float):
-        self.quiet, self.total = quiet, total
-
-    def __enter__(self):  # noqa: ANN204
-        if self.quiet:
-            return None
-        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-        self._p = Progress(
-            TextColumn("{task.description:>10}"),
-            BarColumn(),
-            TextColumn("{task.completed:6.1f} / {task.total:.0f} s simulated"),
-            TimeElapsedColumn(),
-            transient=True,
-        )
-        self._p.start()
-        self._task = self._p.add_task("envelop", total=self.total)
-        return lambda stage, t: self._p.update(self._task, completed=t, description=stage)
-
-    def __exit__(self, *exc: object) -> None:
-        if not self.quiet:
-            self._p.stop()
-
-
-def _print_summary(s: dict) -> None:
-    t, sol = s["times"], s["solver"]
-    print(f"{s['scenario']}: {s['outcome']} ({s['reason']})")
-    print(
-        f"  times: envelop {t['envelop_s']:.1f} s, transport {t['transport_s']:.1f} s, "
-        f"total {t['total_s']:.1f} s simulated in {t['wall_s']:.1f} s"
-    )
-    e = s["envelop"]
-    if e["final_distance_m"] is not None:
-        print(
-            f"  enveloping: ||p_v - p_t|| {e['final_distance_m']:.3f} m, theta "
-            f"{e['final_theta_rad']:.3f} rad, min object clearance "
-            f"{e['min_object_clearance_m']:.3f} m"
-        )
-    c = s["clearance"]
-    fmt = lambda v: "none near" if v is None or v == float("inf") else f"{v:.3f} m"  # noqa: E731
-    print(f"  clearance: obstacles {fmt(c['min_obstacle_m'])}, walls {fmt(c['min_wall_m'])}")
-    if sol["n_solves"]:
-        print(
-            f"  solver: {sol['n_solves']} solves, median {sol['median_ms']:.1f} ms, "
-            f"p95 {sol['p95_ms']:.1f} ms, max {sol['max_ms']:.1f} ms, "
-            f"{sol['failures']} failures, {sol['fallbacks']} fallbacks"
-        )
 
 
 def cmd_reproduce(args: argparse.Namespace) -> int:
@@ -369,6 +327,10 @@ def build_parser() -> argparse.ArgumentParser:
     from tubeherd.avoidance import AVOIDANCE
     from tubeherd.bench import TARGETS as BENCH_TARGETS
     from tubeherd.control.mpc.backends import BACKENDS
+    from tubeherd.perception import SENSORS
+    from tubeherd.perception.cli import add_commands as add_camera_commands
+    from tubeherd.plants.hardware.cli import add_commands as add_robot_commands
+    from tubeherd.viz.mcap_cli import add_commands
 
     p = argparse.ArgumentParser(
         prog="tubeherd",
@@ -427,6 +389,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument("--no-figures", action="store_true", help="write the log and summary only")
     q.add_argument("--quiet", action="store_true", help="no progress bar, no report")
+    q.add_argument(
+        "--perception",
+        choices=sorted(SENSORS),
+        default="ideal",
+        help="what the controller sees: the simulator's ideal observation (default) or the "
+        "rendered top-view camera's frames through the detector and tracker",
+    )
     overrides(q)
     q.set_defaults(func=cmd_run)
 
@@ -476,6 +445,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.set_defaults(func=cmd_schema)
 
+    add_robot_commands(sub, overrides)
+    add_camera_commands(sub)
+
     q = sub.add_parser("bench", help="benchmarks that print figures")
     q.add_argument("target", choices=list(BENCH_TARGETS))
     q.add_argument("--json", action="store_true", help="print one JSON object")
@@ -497,6 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--results", help="sweep: a standard sweep's results.jsonl, to project onto 64 cores"
     )
     q.set_defaults(func=cmd_bench)
+    add_commands(sub)  # export, run --live-view (tubeherd[foxglove])
     return p
 
 

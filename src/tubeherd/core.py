@@ -29,6 +29,7 @@ __all__ = [
     "Observation",
     "Perception",
     "Plant",
+    "PlantFault",
     "Rect",
     "Stage",
     "StageController",
@@ -217,7 +218,7 @@ class GroundTruth:
     Attributes:
         clearance: per pair category of ``PAIRS``, the smallest surface-to-surface
             distance in the plane now (m; 0 when touching or overlapping; inf when
-            there is nothing of that kind).
+            there is nothing of that kind); a simulator may compute it on first read.
         contacts: per pair category, whether there was a contact of that kind at any
             physics step since the previous control step.
         penetration: the deepest contact penetration since the previous control step
@@ -230,7 +231,7 @@ class GroundTruth:
     object_poses: np.ndarray
     tube_nodes: np.ndarray
     tube_length: float
-    clearance: dict[str, float]
+    clearance: Mapping[str, float]
     contacts: dict[str, bool]
     penetration: float
     robot_lateral_speed: np.ndarray
@@ -241,6 +242,19 @@ class Stage(StrEnum):
 
     ENVELOP = "envelop"
     TRANSPORT = "transport"
+
+
+class PlantFault(RuntimeError):
+    """A plant that can no longer go on (the simulation diverged, a robot went silent,
+    the camera's view went stale, the operator interrupted): the runner ends the mission
+    with ``outcome`` and the message as its reason, and writes the log and summary."""
+
+    outcome = "plant_fault"
+
+    def __init__(self, message: str, outcome: str | None = None) -> None:
+        super().__init__(message)
+        if outcome is not None:
+            self.outcome = outcome
 
 
 #: What a plant's sensor gives: an :class:`Observation` for the simulator's ideal

@@ -109,7 +109,9 @@ class Separating(AvoidanceMethod):
             else:  # a far square below the arena, and a plane between: inactive, well posed
                 vertices = _pad(np.array([[0.0, -10.0], [1.0, -10.0], [1.0, -9.0], [0.0, -9.0]]))
                 plane, used = np.array([0.0, 1.0, 8.0]), 0.0
-            out[f"vertices{k}"] = np.asarray(vertices, float).reshape(-1)  # x0, y0, x1, ..., by vertex
+            out[f"vertices{k}"] = np.asarray(vertices, float).reshape(
+                -1
+            )  # x0, y0, x1, ..., by vertex
             out[f"plane{k}"] = np.asarray(plane, float)
             out[f"active{k}"] = np.array([used])
         return out

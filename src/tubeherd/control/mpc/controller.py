@@ -19,10 +19,15 @@ A failed solve never stops a run. The fallback chain, each case counted in
    infeasibility: F_d and F_theta are dropped, the safety terms F_t and F_o and the
    input term stay) ("retry");
 4. else command a safe stop, all zeros ("stop").
+
+Whatever the solver, the robots are stopped while their observed poses are older than
+``controller.stale_limit`` (a camera that lost their tags: ``Observation.age``); the
+plan is then dropped and the estimator learns nothing across the gap ("stale").
 """
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -68,6 +73,7 @@ class SolverStats:
     retries_ok: int = 0
     plan_fallbacks: int = 0
     safe_stops: int = 0
+    stale_stops: int = 0
     solve_times: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     statuses: list[str] = field(default_factory=list)
@@ -85,6 +91,7 @@ class SolverStats:
             self.retries_ok + other.retries_ok,
             self.plan_fallbacks + other.plan_fallbacks,
             self.safe_stops + other.safe_stops,
+            self.stale_stops + other.stale_stops,
             self.solve_times + other.solve_times,
             self.iterations + other.iterations,
             self.statuses + other.statuses,
@@ -110,7 +117,8 @@ class StepRecord:
         solved: whether an MPC solve ran this period.
         result: that solve's result (the accepted one, after any retry), or None.
         attempts: every solver call of the period, accepted or not.
-        fallback: "", "suboptimal", "plan", "retry" or "stop".
+        fallback: "", "suboptimal", "plan", "retry", "stop" or "stale" (stopped: the
+            robots' poses were older than ``controller.stale_limit``).
         p_t, r_t: object centre and radius (minimum enclosing circle).
         distance: ||p_v - p_t|| (enveloping) or ||p_t - T_z|| (transport).
         theta: relative orientation (5) with r_2 from (10).
@@ -161,8 +169,23 @@ def inner_arena(scenario: Scenario) -> Rect:
 
 
 def object_circle(obs: Observation) -> tuple[np.ndarray, float]:
-    """p_t and r_t: centre and radius of the minimum enclosing circle of the objects."""
-    return minimum_enclosing_circle(obs.object_outline)
+    """p_t and r_t: centre and radius of the minimum enclosing circle of the objects.
+
+    The loop asks for it several times per observation (the stages' tests, the step, the
+    log): the last few observations' circles are kept (the centre is read-only)."""
+    hit = _CIRCLES.get(id(obs))
+    if hit is not None and hit[0]() is obs:
+        return hit[1]
+    p_t, r_t = minimum_enclosing_circle(obs.object_outline)
+    p_t.flags.writeable = False
+    if len(_CIRCLES) >= 8:
+        _CIRCLES.pop(next(iter(_CIRCLES)))
+    _CIRCLES[id(obs)] = (weakref.ref(obs), (p_t, r_t))
+    return p_t, r_t
+
+
+#: id(observation) -> (a weak reference to it, its circle): the cache of object_circle.
+_CIRCLES: dict[int, tuple[weakref.ref, tuple[np.ndarray, float]]] = {}
 
 
 def fill_markers(q: np.ndarray, chi: np.ndarray, fallback: np.ndarray | None) -> np.ndarray:
@@ -232,11 +255,41 @@ class MPCController:
         """No way back by default."""
         return None
 
-    def _learn(self, obs: Observation, points: np.ndarray) -> None:
-        """Feed the estimator with the motion since the previous observation."""
+    def _learn(self, obs: Observation, points: np.ndarray, parts: tuple[str, ...] = ()) -> None:
+        """Feed the estimator with the motion since the previous observation that was
+        measured: an observation whose robots or whose ``parts`` (names of
+        ``Observation.age``) are older than the observation itself (a camera's
+        prediction across a lost frame or tag) teaches nothing, and the next measured one
+        is compared with the last measured one."""
+        age = obs.age
+        if age.get("robots", 0.0) > 0 or any(age.get(k, 0.0) > 0 for k in parts):
+            return
         if self._prev is not None and self._prev_points is not None:
             self.estimator.update(points - self._prev_points, obs.psi - self._prev.psi)
         self._prev, self._prev_points = obs, points
+
+    def _stale(self, obs: Observation) -> bool:
+        """Whether the robots' observed poses are older than ``controller.stale_limit``."""
+        return obs.age.get("robots", 0.0) > self.scenario.controller.stale_limit
+
+    def _stale_stop(self, **fields: Any) -> Command:
+        """Stop the robots (their poses are stale): the plan is dropped and the
+        estimator's last sample forgotten, so that nothing is learnt across the gap."""
+        self.stats.stale_stops += 1
+        self._plan, self._plan_index = None, 0
+        self._prev, self._prev_points = None, None
+        self._attempts = []
+        self.last = StepRecord(
+            command=np.zeros(4),
+            solved=False,
+            result=None,
+            attempts=(),
+            fallback="stale",
+            predicted=None,
+            excitation=self.estimator.excitation,
+            **fields,
+        )
+        return Command.stop()
 
     def _solve_with_fallbacks(
         self, solve: Callable[[dict[str, float] | None], MPCResult]
@@ -301,6 +354,16 @@ class MPCController:
         )
         self._attempts = []
         return Command(u)
+
+    def planned_inputs(self) -> np.ndarray:
+        """The inputs the plan holds for the periods after the last step's, next first,
+        as far as the plan is trusted (2 N_s periods from its solve, as in the fallback
+        chain); (0, 4) without a plan. A live loop sends these on time while a solve
+        runs late."""
+        if self._plan is None:
+            return np.zeros((0, 4))
+        end = min(len(self._plan.inputs), 2 * self.N_s)
+        return np.array(self._plan.inputs[self._plan_index : end], dtype=float).reshape(-1, 4)
 
     def _plan_ahead(self, name: str) -> np.ndarray | None:
         """The current plan's prediction (``markers`` or ``p_t``) for the next period."""

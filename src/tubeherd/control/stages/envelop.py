@@ -453,12 +453,25 @@ class EnvelopingController(MPCController):
         s, m = self.settings, self.m
         predicted = self._plan_ahead("markers")
         q = fill_markers(obs.markers, obs.chi, predicted)
-        self._learn(obs, obs.markers.reshape(-1))
+        stale = self._stale(obs)
+        if not stale:
+            self._learn(obs, _measured(obs).reshape(-1))
         p_t, r_t = object_circle(obs)
         chi = obs.chi
         p_v = virtual_center(chi, q)
         distance = float(np.linalg.norm(p_v - p_t))
         theta = relative_orientation(p_t, chi, q, use_eq10=True)
+        if stale:
+            return self._stale_stop(
+                p_t=p_t,
+                r_t=r_t,
+                distance=distance,
+                theta=theta,
+                alpha_theta=0.0,
+                steer_active=distance < s.d_a,
+                n_obstacles=0,
+                phase=self.phase,
+            )
         target, margin, note = self._target(obs, p_v, p_t, r_t, theta)
         steer = distance < s.d_a or (self.phase == "approach" and self.guidance.enabled)
         res, fallback = None, ""
@@ -510,3 +523,13 @@ class EnvelopingController(MPCController):
             target=target,
             note=note,
         )
+
+
+def _measured(obs: Observation) -> np.ndarray:
+    """The markers of this observation that were measured: NaN rows for those that a
+    camera's tracker predicted (``age["marker_j"] > 0``)."""
+    q = np.array(obs.markers, dtype=float)
+    for j in range(len(q)):
+        if obs.age.get(f"marker_{j + 1}", 0.0) > 0:
+            q[j] = np.nan
+    return q
