@@ -146,4 +146,5 @@ def test_transport_retry_drops_the_distance_term(base):
         "alpha_u": s.alpha_u,
         "alpha_d": 0.0,
         "alpha_o": s.alpha_o,
+        "alpha_w": s.alpha_w,  # the walls stay (guidance on, far from the receptacle)
     }

@@ -288,7 +288,7 @@ def test_infeasible_start_returns_failure(solver):
     P = EnvelopingProblem(ctrl, ROBOTS, ARENA, M_MARKERS, n_obstacles=0, solver=solver, jit=False)
     robots, q, J, p_t, r_t = paper_start()
     robots = robots.copy()
-    robots[0, 0] = 0.9  # 0.6 m apart: (7e) d_max = 0.27 cannot be met at k = 1
+    robots[0, 1] = -0.1  # 0.1 m outside the floor: (7c) cannot be met at k = 1
     res = P.solve(robots, q, J, p_t, r_t)
     assert not res.success
     assert isinstance(res.status, str) and res.status
@@ -299,17 +299,16 @@ def test_infeasible_start_returns_failure(solver):
 
 
 def test_real_time_iteration_never_reports_an_infeasible_step_as_success():
-    """Warm-started where (7e) cannot hold at k = 1 (the robots 0.30 m apart along x,
-    both facing +y: in one 0.15 s step they turn at most 0.06 rad, so they close the gap
-    by under 2 mm, and d_max is 0.27 m), the RTI mode iterates on and reports the
-    failure, so the controller's fallback chain runs."""
+    """Warm-started where (7c) cannot hold at k = 1 (robot 1 5 cm outside the floor,
+    which one 0.15 s step at v_max cannot make up), the RTI mode iterates on and
+    reports the failure, so the controller's fallback chain runs."""
     P = EnvelopingProblem(CTRL, ROBOTS, ARENA, M_MARKERS, n_obstacles=0, solver="rti", jit=False)
     robots, q, J, p_t, r_t = paper_start()
     robots = robots.copy()
-    robots[0, 0] = 0.3 + 0.26
+    robots[0, 1] = ROBOTS.radius + 0.01
     cold = P.solve(robots, q, J, p_t, r_t)
     assert cold.success and cold.constraint_violation < 1e-6
-    robots[0, 0] = 0.3 + 0.30
+    robots[0, 1] = ROBOTS.radius - 0.05
     warm = P.solve(robots, q, J, p_t, r_t, warm=cold, shift=0)
     assert not warm.success
     assert warm.constraint_violation > 1e-4

@@ -646,6 +646,8 @@ def _summary(
             "plan_fallbacks": stats.plan_fallbacks,
             "safe_stops": stats.safe_stops,
             "stale_stops": stats.stale_stops,
+            "restarts": stats.restarts,
+            "restarts_kept": stats.restarts_kept,
             "iteration_limit": sum(i >= sc.controller.max_iter for i in stats.iterations),
         },
         "prediction_error": {

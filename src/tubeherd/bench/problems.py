@@ -224,11 +224,23 @@ def select(
     problems: Sequence[RecordedProblem], per_kind: int = 40, seed: int = 0
 ) -> list[RecordedProblem]:
     """A spread of ``per_kind`` problems of each kind: about a third with obstacles,
-    a third while the robots move fast, a third near steady state (the slowest)."""
+    a third while the robots move fast, a third near steady state (the slowest), from
+    every scenario."""
     rng = np.random.default_rng(seed)
     chosen: list[RecordedProblem] = []
     for kind in ("envelop", "transport"):
         pool = [p for p in problems if p.kind == kind]
+        # no scenario's share above 3 per_kind / scenarios (evenly spaced in time): a
+        # long mission must not fill the fixture
+        by_scene: dict[str, list[RecordedProblem]] = {}
+        for p in pool:
+            by_scene.setdefault(p.scenario, []).append(p)
+        cap = max(10, 3 * per_kind // max(len(by_scene), 1))
+        pool = [
+            ps[int(i)]
+            for ps in by_scene.values()
+            for i in np.unique(np.linspace(0, len(ps) - 1, min(cap, len(ps))).round())
+        ]
         if len(pool) <= per_kind:
             chosen += pool
             continue
@@ -329,16 +341,27 @@ def replay(problem: EnvelopingProblem | TransportProblem, p: RecordedProblem) ->
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Record from the paper scenarios and write the fixture: ``[OUT] [PER_KIND]``."""
+    """Record from the paper scenarios and the smoke suite's generated scenes and write
+    the fixture: ``[OUT] [PER_KIND] [SCENARIO ...]``."""
+    import tempfile
+
+    from tubeherd.sweep import generate, load_suite, write_scenes
+
     argv = list(sys.argv[1:] if argv is None else argv)
     out = Path(argv[0]) if argv else Path("mpc_problems.npz")
     per_kind = int(argv[1]) if len(argv) > 1 else 40
     names = argv[2:] or ["fig8a", "fig9a", "fig9d", "table1_1x2"]
-    rec = record([f"paper/{n}" for n in names])
+    with tempfile.TemporaryDirectory() as tmp:
+        scenes = write_scenes(generate(load_suite("smoke")), Path(tmp))
+        rec = record([f"paper/{n}" for n in names] + [str(p) for p in scenes])
     chosen = select(rec, per_kind)
     save(chosen, out)
     kinds = {k: sum(p.kind == k for p in chosen) for k in ("envelop", "transport")}
-    print(f"recorded {len(rec)} solves, kept {kinds} -> {out} ({out.stat().st_size / 1e3:.0f} kB)")
+    scen = sorted({p.scenario for p in chosen})
+    print(
+        f"recorded {len(rec)} solves, kept {kinds} from {len(scen)} scenarios -> {out} "
+        f"({out.stat().st_size / 1e3:.0f} kB)"
+    )
     return 0
 
 

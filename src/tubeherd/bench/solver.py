@@ -102,22 +102,19 @@ class OptiProblem:
         opti.subject_to(X[:, 0] == self.x_init)
         envelop = kind == "envelop"
         s = ctrl.envelop if envelop else ctrl.transport
-        names = (
-            ("alpha_u", "alpha_d", "alpha_t", "alpha_o")
-            if envelop
-            else ("alpha_u", "alpha_d", "alpha_o")
-        )
-        self.w = {n: opti.parameter() for n in names}
+        self.w = {n: opti.parameter() for n in ref.weight_names}
         nJ = 2 * ref.m if envelop else 2
         self.J = opti.parameter(nJ, 4)
-        self.target = opti.parameter(2)  # p_t (enveloping) or T_z (transport)
+        self.target = opti.parameter(2)  # what (9) draws p_v to, or T_z (transport)
+        self.p_t = opti.parameter(2)  # the object's centre (enveloping)
         self.r_t = opti.parameter()
+        self.d_range = opti.parameter(2)  # [lo, hi] of (7e) / (22d)
         self.alpha_theta = opti.parameter()
         self.planes = [
             (opti.parameter(2), opti.parameter(), opti.parameter()) for _ in range(ref.n_obstacles)
         ]
         obj = 0
-        lo, hi = ctrl.robot_distance
+        lo, hi = self.d_range[0], self.d_range[1]
         u_lim = rob.limits.bounds
         for k in range(N):
             xk, uk = X[:, k], U[:, k]
@@ -157,10 +154,10 @@ class OptiProblem:
                 obj += self.w["alpha_d"] * ca.sumsqr(
                     terms.residual_distance(pv, self.target, s.K_d)
                 )
-                steer = terms.residual_steer(chi1, chi2, q[2 * M : 2 * M + 2], self.target)
+                steer = terms.residual_steer(chi1, chi2, q[2 * M : 2 * M + 2], self.p_t)
                 obj += self.alpha_theta * (ca.sumsqr(steer) - 1.0)
                 obj += self.w["alpha_t"] * ca.sumsqr(
-                    terms.residual_target(chi1, chi2, q, self.target, self.r_t, r_e, s.k_t)
+                    terms.residual_target(chi1, chi2, q, self.p_t, self.r_t, r_e, s.k_t)
                 )
             else:
                 pt = xk[6:8]
@@ -169,6 +166,7 @@ class OptiProblem:
                 obj += self.w["alpha_d"] * ca.sumsqr(
                     terms.residual_distance(pt, self.target, s.K_d)
                 )
+                obj += self.w["alpha_w"] * ca.sumsqr(ref._wall_residuals(chi1, chi2, pt, self.r_t))
                 pts = [chi1, pt, chi2]
             for w, b, active in self.planes:
                 for h in pts:
@@ -194,8 +192,10 @@ class OptiProblem:
         )
         opti.set_value(self.x_init, x_init)
         opti.set_value(self.J, a["J"] if envelop else a["J_t"])
-        opti.set_value(self.target, a["p_t"] if envelop else a["T_z"])
+        opti.set_value(self.target, a.get("target", a["p_t"]) if envelop else a["T_z"])
+        opti.set_value(self.p_t, a["p_t"])
         opti.set_value(self.r_t, a["r_t"])
+        opti.set_value(self.d_range, ref.d_range(x_init))
         opti.set_value(
             self.alpha_theta, a.get("alpha_theta", 0.0) if a.get("steer_active") else 0.0
         )
@@ -248,10 +248,11 @@ class Method:
 
 def _tubeherd_solve(problem: Any, p: RecordedProblem) -> dict:
     r = problem.solve(**p.solve_kwargs())
-    out = {
+    extra_its, extra_time = (r.other[2], r.other[3]) if r.other is not None else (0, 0.0)
+    out = {  # a restart's second solver call counts: both calls' iterations and time
         "success": r.success,
-        "iterations": r.iterations,
-        "solve_time": r.solve_time,
+        "iterations": r.iterations + extra_its,
+        "solve_time": r.solve_time + extra_time,
         "objective": r.objective,
     }
     if r.functions_time is not None:  # an nlpsol: its time in function evaluations

@@ -426,6 +426,19 @@ class EnvelopingSettings(_Model):
         0.02, description="enveloping complete when ||p_v - p_t|| is within this, m"
     )
     done_theta: PositiveFloat = Field(0.2, description="and theta of (5) within this, rad")
+    done_in_loop: bool = Field(
+        True,
+        description="the enveloping is also complete when p_t lies inside the loop "
+        "{chi_1, q_1..q_m, chi_2} at least r_t / 2 behind its open side, theta is within done_theta and the robots have "
+        "settled (an equilibrium of (9) and (15) can keep ||p_v - p_t|| above done_distance "
+        "for large objects); false: the paper's test alone",
+    )
+    settle_time: PositiveFloat = Field(
+        1.0, description="settled: the robots moved less than settle_motion in this long, s"
+    )
+    settle_motion: PositiveFloat = Field(
+        0.01, description="settled: the most either robot moved in settle_time, m"
+    )
 
 
 class TransportSettings(_Model):
@@ -505,6 +518,12 @@ class GuidanceSettings(_Model):
         description="in transport, the robots and the object keep this clearance from the walls "
         "(a bump as (20) on each wall), m; off within goal_radius of the receptacle's centre",
     )
+    passage_ahead: NonNegFloat = Field(
+        0.6,
+        description="the transport lowers the margin d_min of (24) to what the route's "
+        "narrowest passage within this far ahead leaves the system at its least width "
+        "(never below r_e + 1 cm); 0: never, m",
+    )
     goal_radius: PositiveFloat = Field(
         0.35, description="the walls stop repelling within this of the receptacle's centre, m"
     )
@@ -580,6 +599,13 @@ class ControllerSettings(_Model):
         0.1,
         description="the real-time iteration keeps its one step when it moves no input by "
         "more than this share of its range, 1",
+    )
+    restart: bool = Field(
+        True,
+        description="solve again from a plan that turns each robot toward the goal and "
+        "drives, when that plan costs less than the solver's answer (a gradient method "
+        "started from standing still stays there: at v = 0 the cost has no gradient in w); "
+        "false: the paper's single solve",
     )
     max_iter: Annotated[int, Field(ge=1)] = Field(100, description="solver iteration limit, count")
     max_cpu_time: PositiveFloat = Field(0.5, description="solver time limit (IPOPT, SQP), s")

@@ -64,7 +64,8 @@ class SolverStats:
     ``iterations`` hold one entry per call; ``failures`` the first solves of a period
     that did not converge, each then handled by exactly one of ``suboptimal``,
     ``plan_fallbacks``, a retry (``retries``; ``retries_ok`` of them usable) or, when
-    the retry failed too, ``safe_stops``."""
+    the retry failed too, ``safe_stops``. ``restarts`` counts the solves followed by a
+    second one from the pursuit guess, ``restarts_kept`` those whose second plan won."""
 
     n_solves: int = 0
     failures: int = 0
@@ -74,6 +75,8 @@ class SolverStats:
     plan_fallbacks: int = 0
     safe_stops: int = 0
     stale_stops: int = 0
+    restarts: int = 0
+    restarts_kept: int = 0
     solve_times: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     statuses: list[str] = field(default_factory=list)
@@ -92,6 +95,8 @@ class SolverStats:
             self.plan_fallbacks + other.plan_fallbacks,
             self.safe_stops + other.safe_stops,
             self.stale_stops + other.stale_stops,
+            self.restarts + other.restarts,
+            self.restarts_kept + other.restarts_kept,
             self.solve_times + other.solve_times,
             self.iterations + other.iterations,
             self.statuses + other.statuses,
@@ -316,6 +321,15 @@ class MPCController:
         return None, "stop"
 
     def _count(self, res: MPCResult) -> None:
+        if res.other is not None:  # a restart: two solver calls
+            ok, status, iterations, seconds = res.other
+            self.stats.restarts += 1
+            self.stats.restarts_kept += res.restarted
+            self.stats.n_solves += 1
+            self.stats.solve_times.append(seconds)
+            self.stats.iterations.append(iterations)
+            self.stats.statuses.append(status)
+            self._attempts.append(SolveRecord(ok, status, iterations, seconds))
         self.stats.n_solves += 1
         self.stats.solve_times.append(res.solve_time)
         self.stats.iterations.append(res.iterations)

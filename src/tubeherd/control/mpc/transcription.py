@@ -38,6 +38,7 @@ import numpy as np
 from tubeherd.control.mpc.backends import make_backend
 from tubeherd.control.mpc.terms import Term, residual_input
 from tubeherd.core import Rect
+from tubeherd.model.geometry import rotation
 from tubeherd.scenario.schema import ControllerSettings, Robots
 
 __all__ = ["MPCResult", "ShootingProblem", "StateLayout", "Constraint"]
@@ -121,6 +122,11 @@ class MPCResult:
     variables : (N, n_z) or None
         The avoidance method's decision variables of each stage (the separating
         hyperplanes of :class:`~tubeherd.avoidance.separating.Separating`), if it has any.
+    other : tuple or None
+        The other solver call of a restart (:meth:`ShootingProblem.solve_packed`):
+        ``(success, status, iterations, solve_time)``; the fields above are the kept one's.
+    restarted : bool
+        True when the kept plan is the restart's (from the pursuit guess).
     """
 
     inputs: np.ndarray
@@ -137,7 +143,16 @@ class MPCResult:
     constraint_violation: float
     functions_time: float | None = None
     variables: np.ndarray | None = None
+    other: tuple[bool, str, int, float] | None = None
+    restarted: bool = False
 
+
+#: cos of the heading error beyond which the pursuit guess turns in place.
+_COS_TURN = float(np.cos(np.pi / 4))
+
+#: The pursuit guesses head for the goal and for it turned by these angles, rad: the
+#: cheapest one is the restart's (a way around what stands between).
+_PURSUIT_TURNS = (0.0, np.pi / 4, -np.pi / 4, np.pi / 2, -np.pi / 2)
 
 #: Commands per stage: [v1, w1, v2, w2].
 N_COMMANDS = 4
@@ -228,6 +243,8 @@ class ShootingProblem:
     def pack(self, values: dict[str, Any]) -> np.ndarray:
         """The parameter vector of a solve from its blocks by name."""
         parts = []
+        if "d_range" not in values and "x_init" in values:
+            values = {**values, "d_range": self.d_range(np.asarray(values["x_init"], float))}
         for name, n in self._pblocks:
             if name not in values:
                 raise ValueError(f"parameter {name}: no value given")
@@ -266,11 +283,28 @@ class ShootingProblem:
         return ca.vertcat(rob, x[self.layout.rest] + dc)
 
     def distance_constraint(self, x: ca.SX) -> list[Constraint]:
-        """(7e) / (22d) as d_min^2 <= ||chi_1 - chi_2||^2 <= d_max^2 (smooth, same set)."""
+        """(7e) / (22d) as lo^2 <= ||chi_1 - chi_2||^2 <= hi^2 (smooth, same set). [lo, hi]
+        is the parameter ``d_range``: [d_min, d_max], widened to the measured distance
+        when the robots are outside it (the tube pulled them apart, say), so that the
+        problem stays feasible from where they are. Written as (||.||^2 - mid) c / half
+        in [-c, c] with c the nominal half-width (d_max^2 - d_min^2) / 2: constant bounds,
+        and the unscaled constraint whenever [lo, hi] = [d_min, d_max] (scaling it to
+        [-1, 1] instead takes the SQP five times the iterations)."""
+        lo, hi = self._d_range[0], self._d_range[1]
         d_lo, d_hi = self.controller.robot_distance
+        c = (d_hi**2 - d_lo**2) / 2
         L = self.layout
         dchi = x[L.chi(1)] - x[L.chi(2)]
-        return [(ca.dot(dchi, dchi), d_lo**2, d_hi**2)]
+        mid, half = (hi**2 + lo**2) / 2, (hi**2 - lo**2) / 2
+        return [((ca.dot(dchi, dchi) - mid) * (c / half), -c, c)]
+
+    def d_range(self, x_init: np.ndarray) -> np.ndarray:
+        """[lo, hi] of (7e) / (22d) for a solve from ``x_init``: [d_min, d_max], widened
+        to take in the measured distance."""
+        d_lo, d_hi = self.controller.robot_distance
+        L = self.layout
+        d0 = float(np.linalg.norm(x_init[L.chi(1)] - x_init[L.chi(2)]))
+        return np.array([min(d_lo, d0), max(d_hi, d0)])
 
     def robot_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """(7c)/(22c): robot centres inside the arena less the robot radius; headings free."""
@@ -313,6 +347,7 @@ class ShootingProblem:
         """
         self._J = J
         self._Q_u = Q_u
+        self._d_range = self.param("d_range", 2)
         self._weights_sym = weights
         N, nu, nx = self.N, self.n_u, self.nx
         x_init = self._psyms[self.parameter_names.index("x_init")]
@@ -394,6 +429,8 @@ class ShootingProblem:
             "terms", [wvar, P], [ca.vertcat(*[raw[n] for n in names]), ca.vertcat(*weighted)]
         )
         self._g = ca.Function("g", [wvar, P], [ca.vertcat(*g)])
+        xs, us = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+        self._step = ca.Function("dynamics", [xs, us, P], [self.dynamics(xs, us)])
         self.nlp = {"x": wvar, "f": f, "g": ca.vertcat(*g), "p": P}
         self.backend.build(self)
 
@@ -512,11 +549,47 @@ class ShootingProblem:
             return self.guess(x_init, None, None, z0)
         states = np.vstack([prev_x[s:], np.repeat(prev_x[-1:], s, axis=0)])
         cmds = np.vstack([prev_u[s:], np.zeros((s, N_COMMANDS))])
+        for i in (1, 2):  # the plan's headings in x_init's turn (observed ones wrap at pi)
+            h = self.layout.robot(i).start + 2
+            turns = np.round((states[1, h] - x_init[h]) / (2 * np.pi))
+            states[1:, h] -= 2 * np.pi * turns
         states[0] = x_init
         prev_z = warm.variables
         if nz and prev_z is not None and prev_z.shape == (N, nz) and np.all(np.isfinite(prev_z)):
             zs[: N - s] = prev_z[s:]  # the plan's own variables, shifted; z0 for the rest
         return self.interleave(states, np.hstack([cmds, zs]))
+
+    def rollout(self, x_init: np.ndarray, inputs: np.ndarray, pvec: np.ndarray) -> np.ndarray:
+        """The (N + 1, nx) states of the model (1), (2)/(6) under (N, nu) inputs."""
+        states = np.empty((self.N + 1, self.nx))
+        states[0] = x_init
+        for k in range(self.N):
+            states[k + 1] = np.asarray(self._step(states[k], inputs[k], pvec)).reshape(-1)
+        return states
+
+    def pursuit(self, x_init: np.ndarray, offset: np.ndarray, gain: float = 2.0) -> np.ndarray:
+        """(N, 4) inputs that drive each robot to its own position plus ``offset`` (the
+        tracked point's way to its goal): turn toward it (in place while the heading
+        error e exceeds 45 degrees), drive forward as the heading allows, stop on arrival. A guess that turns before it drives,
+        which a gradient method started from standing still does not find: at v = 0
+        the cost's gradient in w is zero."""
+        v_max, w_max = self.robots.limits.v_max, self.robots.limits.w_max
+        dt, L = self.dt, self.layout
+        poses = np.asarray(x_init, float)[L.robots].reshape(2, 3).copy()
+        goals = poses[:, :2] + np.asarray(offset, float).reshape(1, 2)
+        out = np.zeros((self.N, N_COMMANDS))
+        for k in range(self.N):
+            for i in range(2):
+                d = goals[i] - poses[i, :2]
+                dist = float(np.hypot(*d))
+                e = (np.arctan2(d[1], d[0]) - poses[i, 2] + np.pi) % (2 * np.pi) - np.pi
+                w = float(np.clip(gain * e, -w_max, w_max)) if dist > 1e-3 else 0.0
+                go = max(0.0, (np.cos(e) - _COS_TURN) / (1.0 - _COS_TURN))
+                v = min(v_max * go, dist / dt)
+                out[k, 2 * i : 2 * i + 2] = v, w
+                h = poses[i, 2] + w * dt / 2
+                poses[i] += [v * dt * np.cos(h), v * dt * np.sin(h), w * dt]
+        return out
 
     def interleave(self, states: np.ndarray, inputs: np.ndarray) -> np.ndarray:
         """The decision vector [x_0, u_0, ..., x_N] of (N + 1, nx) states and (N, nu) inputs."""
@@ -557,14 +630,36 @@ class ShootingProblem:
         ubx: np.ndarray | None = None,
         finish: Callable[[np.ndarray], dict[str, Any]] | None = None,
         z0: np.ndarray | None = None,
+        pursuit: np.ndarray | None = None,
     ) -> MPCResult:
         """Solve from the warm start with the parameter vector ``pvec``; never raises on a
         solver failure (``success`` is then False). ``finish(states)`` gives the
-        stage's own fields of the result (``markers`` or ``p_t``)."""
+        stage's own fields of the result (``markers`` or ``p_t``).
+
+        With ``pursuit`` (the offset of :meth:`pursuit`), a local minimum is not taken
+        for the answer when a plan that turns toward the goal (or 45 or 90 degrees to
+        either side of it) and drives costs less: the problem is solved again from the
+        cheapest such plan and the better converged one kept.
+        """
         lbx = self._lbx if lbx is None else lbx
         ubx = self._ubx if ubx is None else ubx
         w0 = self.guess(x_init, warm, shift, z0)
         out = self.backend.solve(pvec, w0, lbx, ubx, warm is not None)
+        restarted, other = False, None
+        if pursuit is not None:
+            zs = np.tile(np.zeros(self.n_z) if z0 is None else np.asarray(z0, float), (self.N, 1))
+            guesses = []
+            for a in _PURSUIT_TURNS:
+                inputs = np.hstack([self.pursuit(x_init, rotation(a) @ pursuit), zs])
+                w = self.interleave(self.rollout(x_init, inputs, pvec), inputs)
+                guesses.append((self.objective_of(w, pvec), w))
+            f_p, w_p = min(guesses, key=lambda g: g[0])
+            f_0 = out.objective if out.success and np.isfinite(out.objective) else np.inf
+            if f_p < f_0 - max(1e-3, 0.05 * abs(f_0)):
+                again = self.backend.solve(pvec, w_p, lbx, ubx, True)
+                if again.success and (not out.success or again.objective < out.objective):
+                    out, again, restarted = again, out, True
+                other = (again.success, again.status, again.iterations, again.solve_time)
         states, inputs = self.split(out.w)
         return MPCResult(
             inputs=inputs[:, :N_COMMANDS].copy(),
@@ -579,6 +674,8 @@ class ShootingProblem:
             objective=out.objective,
             constraint_violation=self._violation(out.w, pvec, lbx, ubx),
             functions_time=out.functions_time,
+            other=other,
+            restarted=restarted,
             **({"markers": None, "p_t": None} | (finish(states) if finish else {})),
         )
 
