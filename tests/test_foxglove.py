@@ -63,7 +63,10 @@ def test_the_mcap_file_reads_back_with_every_channel_and_count(demo_run, tmp_pat
         "/plan": solves,
         "/events": 1 + len(end["summary"]["transitions"]) + 1,  # start, stages, outcome
     }
-    assert solves >= 10 and n == 65  # a solve every N_s = 4 periods, mostly
+    # one step per control period of the whole mission, a solve every N_s = 4 mostly
+    dt = steps[1]["t"] - steps[0]["t"]
+    assert n == round(end["summary"]["times"]["total_s"] / dt) + 1 and n > 40
+    assert solves >= n / 8
     assert channels["/metrics"]["encoding"] == "json"
     assert channels["/robots"]["schema"] == "foxglove.SceneUpdate"
     assert channels["/tf"]["schema"] == "foxglove.FrameTransforms"

@@ -144,18 +144,38 @@ def test_fig8b_is_enveloped_without_contact_and_delivered(fig8b_mission):
     assert s["clearance"]["min_wall_m"] > 0
 
 
-def test_fig8b_regression(fig8b_mission):
-    # Stored reference (fatrop, seed 0; deterministic: fatrop has no time limit):
-    # enveloping 3.45 s, transport 4.35 s. One control period either way is allowed; a
-    # change of the controller, the estimator or the physics that moves them further
-    # must be looked at (and the reference updated).
-    _, _, s = fig8b_mission
-    assert s["times"]["envelop_s"] == pytest.approx(3.45, abs=0.151)
-    assert s["times"]["transport_s"] == pytest.approx(4.35, abs=0.151)
-    # Measured: tube error p95 0.020 m, object error p50 0.006 m; within 25 % of that.
+#: The paper's controller: no route guidance, no restarts, the paper's completion test.
+PAPER = (
+    "controller.guidance.enabled=false",
+    "controller.restart=false",
+    "controller.envelop.done_in_loop=false",
+)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "envelop_s", "transport_s", "tube_p95", "object_p50"),
+    [
+        # the paper's controller, as before route guidance (the reference of that time)
+        (PAPER, 3.45, 4.35, 0.020, 0.006),
+        # tubeherd's (guidance on): the same times, a route that bends the transport
+        ((), 3.45, 4.35, 0.020, 0.0077),
+    ],
+    ids=["paper", "default"],
+)
+def test_fig8b_regression(fig8b_mission, overrides, envelop_s, transport_s, tube_p95, object_p50):
+    # Stored references (fatrop, seed 0; deterministic: fatrop has no time limit). One
+    # control period either way is allowed for the stage times and 25 % for the
+    # prediction errors; a change of the controller, the estimator or the physics that
+    # moves them further must be looked at (and the reference updated).
+    if overrides:
+        s = run_mission(load_scenario(SCENARIOS / "paper" / "fig8b.yaml", overrides)).summary
+    else:
+        _, _, s = fig8b_mission
+    assert s["times"]["envelop_s"] == pytest.approx(envelop_s, abs=0.151)
+    assert s["times"]["transport_s"] == pytest.approx(transport_s, abs=0.151)
     pe = s["prediction_error"]
-    assert pe["tube_sum_m_p95"] == pytest.approx(0.020, rel=0.25)
-    assert pe["object_m_p50"] == pytest.approx(0.006, rel=0.25)
+    assert pe["tube_sum_m_p95"] == pytest.approx(tube_p95, rel=0.25)
+    assert pe["object_m_p50"] == pytest.approx(object_p50, rel=0.25)
 
 
 def test_the_summary_agrees_with_the_log(fig8b_mission):

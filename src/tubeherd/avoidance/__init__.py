@@ -9,7 +9,7 @@ below (or a :func:`register_avoidance` call from outside the package).
 from __future__ import annotations
 
 from tubeherd.avoidance.apf import APF
-from tubeherd.avoidance.base import AvoidanceMethod, nearby_obstacles
+from tubeherd.avoidance.base import AvoidanceMethod, avoidance_residuals, nearby_obstacles
 from tubeherd.avoidance.maxmargin import Hyperplane, MaxMargin, max_margin_hyperplane
 from tubeherd.avoidance.separating import Separating
 
@@ -17,6 +17,7 @@ __all__ = [
     "AVOIDANCE",
     "APF",
     "AvoidanceMethod",
+    "avoidance_residuals",
     "Hyperplane",
     "MaxMargin",
     "Separating",

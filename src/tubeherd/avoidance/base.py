@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike
 
 from tubeherd.model.geometry import polygon_distance
 
-__all__ = ["AvoidanceMethod", "nearby_obstacles"]
+__all__ = ["AvoidanceMethod", "avoidance_residuals", "nearby_obstacles"]
 
 
 class AvoidanceMethod(ABC):
@@ -70,6 +70,11 @@ class AvoidanceMethod(ABC):
     def values(self, feedback: Sequence[Any]) -> dict[str, np.ndarray]:
         """The parameter values of a solve for ``feedback`` (unused slots switched off)."""
 
+    def relax(self, feedback: Sequence[Any], delta: float) -> list[Any]:
+        """The feedback with the safe margin lowered by ``delta`` m (a narrow passage
+        that the route takes); a method that cannot do so returns it unchanged."""
+        return list(feedback)
+
     def variable_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the decision variables of a stage."""
         return np.zeros(self.n_variables), np.zeros(self.n_variables)
@@ -93,6 +98,14 @@ class AvoidanceMethod(ABC):
             raise ValueError(
                 f"{len(feedback)} obstacles given but the problem has {self.slots} slots"
             )
+
+
+def avoidance_residuals(
+    method: AvoidanceMethod, points: Sequence[ca.SX], z: ca.SX | None
+) -> list[ca.SX]:
+    """A method's residuals at one stage: with its decision variables when it has any
+    (a method without them may define ``residuals(points)`` alone)."""
+    return method.residuals(points, z) if method.n_variables else method.residuals(points)
 
 
 def _finite(points: ArrayLike) -> np.ndarray:

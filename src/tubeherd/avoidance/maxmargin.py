@@ -428,6 +428,11 @@ class MaxMargin(AvoidanceMethod):
         planes.sort(key=lambda h: h.margin)
         return [(h.w, h.b) for h in planes[: self.slots]]
 
+    def relax(self, feedback: Sequence[Any], delta: float) -> list[Any]:
+        """H_- moved ``delta`` toward the obstacle: d(h) of (21) grows by delta, so the
+        bump (20) starts at d_min - delta from the obstacle."""
+        return [(w, b + delta * float(np.linalg.norm(w))) for w, b in feedback]
+
     def values(self, feedback: Sequence[Any]) -> dict[str, np.ndarray]:
         self._check_count(feedback)
         out: dict[str, np.ndarray] = {}

@@ -164,6 +164,47 @@ def convex_hull(points: ArrayLike) -> np.ndarray:
     return np.array(lower[:-1] + upper[:-1])
 
 
+def minimum_width(points: ArrayLike) -> float:
+    """The least width of a point set over all directions (the narrowest slot it passes
+    through), m: the least, over the hull's edges, of the farthest vertex from the edge's
+    line (rotating calipers). 0 for collinear points.
+    """
+    hull = convex_hull(points)
+    if len(hull) < 3:
+        return 0.0
+    a, b = _edges(hull)
+    e = b - a
+    n = np.column_stack([-e[:, 1], e[:, 0]]) / np.linalg.norm(e, axis=1, keepdims=True)
+    heights = np.abs((hull[None, :, :] - a[:, None, :]) @ n[:, :, None])[..., 0]
+    return float(heights.max(axis=1).min())
+
+
+def points_in_polygon(points: ArrayLike, poly: ArrayLike) -> np.ndarray:
+    """Whether each point lies inside a simple polygon (convex or not; crossing-number
+    rule, points on the boundary either way).
+
+    Parameters
+    ----------
+    points : array_like, shape (n, 2)
+    poly : array_like, shape (k, 2)
+        Vertices in order, either orientation, k >= 3.
+
+    Returns
+    -------
+    np.ndarray of bool, shape (n,)
+    """
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    v = np.asarray(poly, dtype=float).reshape(-1, 2)
+    a, b = v, np.roll(v, -1, axis=0)
+    px, py = p[:, None, 0], p[:, None, 1]
+    straddles = (a[None, :, 1] > py) != (b[None, :, 1] > py)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_cross = a[None, :, 0] + (py - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (
+            b[None, :, 1] - a[None, :, 1]
+        )
+    return (np.count_nonzero(straddles & (px < x_cross), axis=1) % 2) == 1
+
+
 def polygon_area(poly: ArrayLike) -> float:
     """Signed area of a simple polygon (shoelace formula), positive when counter-clockwise.
 

@@ -123,6 +123,17 @@ class Guide:
         s, d = self._project(np.asarray(p, float))
         return self.route.length - s + d
 
+    def passage(self, cmap: ClearanceMap, p: np.ndarray, ahead: float) -> float:
+        """The least clearance of the route from the point nearest ``p`` to ``ahead``
+        beyond it (the narrowest passage the system is about to take), m; the clearance
+        at ``p`` without a route."""
+        p = np.asarray(p, float)
+        if self.route is None:
+            return float(cmap.clearance_at(p))
+        s0, _ = self._project(p)
+        stations = np.arange(s0, min(s0 + ahead, self.route.length) + 1e-9, self.resolution)
+        return float(min(cmap.clearance_at(self.point_at(s)) for s in stations))
+
     def deviation(self, p: np.ndarray) -> float:
         """Distance from ``p`` to the route, m."""
         return 0.0 if self.route is None else self._project(np.asarray(p, float))[1]
@@ -141,10 +152,11 @@ class Progress:
         self.history.clear()
 
     def update(self, t: float, remaining: float) -> bool:
-        self.history.append((t, remaining))
-        while self.history and self.history[0][0] < t - self.window - 1e-9:
-            self.history.pop(0)
-        if t - self.history[0][0] < self.window - 1e-6:
+        h = self.history
+        h.append((t, remaining))
+        while len(h) >= 2 and h[1][0] <= t - self.window + 1e-9:
+            h.pop(0)  # keep the newest sample at least a window old
+        if t - h[0][0] < self.window - 1e-9:
             return False
         best_before = self.history[0][1]
         return best_before - min(r for _, r in self.history) < self.progress

@@ -13,7 +13,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from tubeherd.avoidance import make_avoidance
+from tubeherd.avoidance import avoidance_residuals, make_avoidance
 from tubeherd.control.mpc import terms
 from tubeherd.control.mpc.controller import (
     MPCController,
@@ -33,6 +33,7 @@ from tubeherd.control.mpc.transcription import (
 )
 from tubeherd.core import Command, Observation, Rect, Stage
 from tubeherd.model.estimation import marker_prior
+from tubeherd.model.geometry import points_in_polygon
 from tubeherd.model.kinematics import R_R, relative_orientation, virtual_center
 from tubeherd.planning.guidance import Guide, Progress, disc_polygon
 from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
@@ -159,7 +160,11 @@ class EnvelopingProblem(ShootingProblem):
                 w["F_t"],
                 terms.residual_target(chi1, chi2, q, p_t, self._r_t, self.robots.radius, s.k_t),
             ),
-            Term("F_o", w["F_o"], ca.vertcat(*self.avoidance.residuals(pts, z), ca.SX(0, 1))),
+            Term(
+                "F_o",
+                w["F_o"],
+                ca.vertcat(*avoidance_residuals(self.avoidance, pts, z), ca.SX(0, 1)),
+            ),
         ]
 
     def input_constraints(self, x: ca.SX, u: ca.SX) -> list[Constraint]:
@@ -254,7 +259,25 @@ class EnvelopingProblem(ShootingProblem):
             shift,
             finish=lambda states: {"markers": states[:, self.layout.rest].reshape(N + 1, m, 2)},
             z0=self.avoidance.initial(obstacles) if self.n_z else None,
+            pursuit=values["target"] - virtual_center(x_init[:6].reshape(2, 3)[:, :2], q)
+            if self.controller.restart
+            else None,
         )
+
+
+def enclosed(obs: Observation) -> bool:
+    """Whether the tube's loop holds the object: its centre p_t lies inside the loop
+    {chi_1, q_1..q_m, chi_2} (closed across the open side) and at least r_t / 2 behind
+    the open side, the segment chi_1 chi_2 (a tip of the object may still reach past it)."""
+    if not np.all(np.isfinite(obs.markers)):
+        return False
+    p_t, r_t = object_circle(obs)
+    loop = np.vstack([obs.chi[0], obs.markers, obs.chi[1]])
+    if not points_in_polygon(p_t, loop)[0]:
+        return False
+    a, b = obs.chi
+    t = np.clip((p_t - a) @ (b - a) / max(float((b - a) @ (b - a)), 1e-18), 0.0, 1.0)
+    return bool(np.linalg.norm(p_t - (a + t * (b - a))) >= 0.5 * r_t)
 
 
 class EnvelopingController(MPCController):
@@ -307,6 +330,7 @@ class EnvelopingController(MPCController):
         self._bad: list[np.ndarray] = []  # approach directions that dead-locked
         self._planned_at = -np.inf
         self.progress.reset()
+        self._poses: list[tuple[float, np.ndarray]] = []  # (t, chi): the settling test
 
     def reset(self) -> None:
         super().reset()
@@ -320,11 +344,22 @@ class EnvelopingController(MPCController):
         return dist, relative_orientation(p_t, obs.chi, q, use_eq10=True)
 
     def done(self, obs: Observation) -> str | None:
-        """Enveloping is complete: ||p_v - p_t|| and theta within their thresholds."""
+        """Enveloping is complete: ||p_v - p_t|| and theta within their thresholds (the
+        paper's test), or (``done_in_loop``) the whole object inside the loop
+        (:func:`enclosed`), theta within its threshold and the robots settled: an
+        equilibrium of (9) and (15) can hold p_v more than ``done_distance`` from p_t."""
         distance, theta = self._errors = self.errors(obs)
         s = self.settings
+        self._poses.append((obs.t, obs.chi.copy()))
+        while len(self._poses) >= 2 and self._poses[1][0] <= obs.t - s.settle_time + 1e-9:
+            self._poses.pop(0)  # keep the newest pose at least settle_time old
         if distance <= s.done_distance and theta <= s.done_theta:
             return "||p_v - p_t|| and theta within their thresholds"
+        if not s.done_in_loop or obs.t - self._poses[0][0] < s.settle_time - 1e-9:
+            return None
+        moved = max(float(np.linalg.norm(c - obs.chi, axis=1).max()) for _, c in self._poses)
+        if moved < s.settle_motion and theta <= s.done_theta and enclosed(obs):
+            return "the object inside the loop, theta within its threshold, the robots settled"
         return None
 
     def summary(self) -> dict[str, Any]:
@@ -361,7 +396,9 @@ class EnvelopingController(MPCController):
         r2 = R_R @ (chi[0] - chi[1])
         r2 = r2 / max(np.linalg.norm(r2), 1e-9)
         to_goal = self._transport_direction(scene, p_t, obs.receptacle.center)
-        half = 0.5 * np.mean(self.scenario.controller.robot_distance)
+        # the robots pass the object on either side, as close as (7e) and the object allow
+        d_lo = tightened(self.scenario.controller).robot_distance[0]
+        half = max(0.5 * d_lo, r_t + r_e + 0.01)
         best = None
         for j in range(g.directions):
             phi = 2 * np.pi * j / g.directions

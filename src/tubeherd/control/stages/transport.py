@@ -13,7 +13,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from tubeherd.avoidance import make_avoidance
+from tubeherd.avoidance import avoidance_residuals, make_avoidance
 from tubeherd.avoidance.maxmargin import r_h
 from tubeherd.control.mpc import terms
 from tubeherd.control.mpc.controller import (
@@ -120,12 +120,14 @@ class TransportProblem(ShootingProblem):
             Term(
                 "F_o",
                 w["F_o"],
-                ca.vertcat(*self.avoidance.residuals([chi1, p_t, chi2], z), ca.SX(0, 1)),
+                ca.vertcat(*avoidance_residuals(self.avoidance, [chi1, p_t, chi2], z), ca.SX(0, 1)),
             ),
             Term("F_w", w["F_w"], self._wall_residuals(chi1, chi2, p_t)),
         ]
 
-    def _wall_residuals(self, chi1: ca.SX, chi2: ca.SX, p_t: ca.SX) -> ca.SX:
+    def _wall_residuals(
+        self, chi1: ca.SX, chi2: ca.SX, p_t: ca.SX, r_t: ca.SX | None = None
+    ) -> ca.SX:
         """The walls as four hyperplanes of the max-margin term: the bump (20) of each
         point's clearance from each wall (the robots' rims, the object's circle) within
         ``controller.guidance.wall_margin`` (off when it is 0)."""
@@ -134,7 +136,8 @@ class TransportProblem(ShootingProblem):
             return ca.SX(0, 1)
         a, r_e = self.arena, self.robots.radius
         out = []
-        for h, r in ((chi1, r_e), (chi2, r_e), (p_t, self._r_t)):
+        r_t = self._r_t if r_t is None else r_t
+        for h, r in ((chi1, r_e), (chi2, r_e), (p_t, r_t)):
             for d in (h[0] - a.xmin, a.xmax - h[0], h[1] - a.ymin, a.ymax - h[1]):
                 out.append(r_h(d - r, d_min))
         return ca.vertcat(*out)
@@ -226,6 +229,7 @@ class TransportProblem(ShootingProblem):
             ubx,
             finish=lambda states: {"p_t": states[:, rest : rest + 2]},
             z0=self.avoidance.initial(obstacles) if self.n_z else None,
+            pursuit=values["T_z"] - p_t if self.controller.restart else None,
         )
 
 
@@ -325,7 +329,23 @@ class TransportController(MPCController):
         cmap = self.guide.clearance_map(inner_arena(self.scenario), obs.obstacles)
         if cmap.clearance_at(p_t) >= self._turn_room():
             return None
-        return self._room(obs, p_t)
+        room = self._room(obs, p_t)
+        return room if np.linalg.norm(room - p_t) > 0.05 else None  # none better near
+
+    def _relaxation(self, obs: Observation, p_t: np.ndarray) -> float:
+        """How far below d_min of (24) the margin must go for the system, at its least
+        width, to take the route's narrowest passage within the next ``passage_ahead``
+        (0 without guidance): d_min - (clearance - d_min(22d) / 2 - 1 cm), and never
+        below r_e + 1 cm."""
+        g = self.guidance
+        if not g.enabled or g.passage_ahead <= 0 or self.guide.route is None:
+            return 0.0
+        cmap = self.guide.clearance_map(inner_arena(self.scenario), obs.obstacles)
+        c = self.guide.passage(cmap, p_t, g.passage_ahead)
+        d_min = self.settings.safe_margin
+        half = 0.5 * tightened(self.scenario.controller).robot_distance[0]
+        floor = self.scenario.robots.radius + 0.01
+        return float(np.clip(d_min - (c - half - 0.01), 0.0, max(d_min - floor, 0.0)))
 
     def _target(self, obs: Observation, p_t: np.ndarray) -> tuple[np.ndarray, str]:
         """The point (23) draws p_t to now, and a note of what changed."""
@@ -415,6 +435,9 @@ class TransportController(MPCController):
         if solved:
             points = np.vstack([obs.chi[0], p_t, obs.chi[1]])
             obstacles = self.problem.avoidance.feedback(points, obs.obstacles)
+            delta = self._relaxation(obs, p_t)
+            if delta > 0:
+                obstacles = self.problem.avoidance.relax(obstacles, delta)
             n_obs = len(obstacles)
             J_t = self.estimator.J
 

@@ -1,0 +1,143 @@
+"""Route guidance: routes where the footprint passes and none where it cannot, the
+carrot and the progress along a route, the dead-lock monitor, the narrow-passage margin
+and the geometry of the completion test."""
+
+import numpy as np
+import pytest
+
+from tubeherd.core import Rect
+from tubeherd.model.geometry import minimum_width, points_in_polygon
+from tubeherd.planning.grid import ClearanceMap
+from tubeherd.planning.guidance import Guide, Progress, disc_polygon
+
+ARENA = Rect(0.0, 0.0, 1.4, 0.8)
+
+
+def wall_with_gap(gap: float) -> list[np.ndarray]:
+    """A wall across the arena at x = 0.7 (4 cm thick) with a gap of ``gap`` m centred
+    at y = 0.4: two boxes from the arena's walls to the gap."""
+    x0, x1 = 0.68, 0.72
+    lo, hi = 0.4 - gap / 2, 0.4 + gap / 2
+    return [
+        np.array([[x0, 0.0], [x1, 0.0], [x1, lo], [x0, lo]]),
+        np.array([[x0, hi], [x1, hi], [x1, 0.8], [x0, 0.8]]),
+    ]
+
+
+@pytest.mark.parametrize("gap", [0.30, 0.40])
+def test_a_route_passes_a_gap_wider_than_the_footprint(gap):
+    cmap = ClearanceMap(ARENA, wall_with_gap(gap), 0.01)
+    radius = 0.13
+    route = cmap.route(np.array([0.2, 0.4]), np.array([1.2, 0.4]), radius)
+    assert route is not None
+    # every waypoint keeps the footprint's clearance (to the grid's resolution), and the
+    # route goes through the gap, not around the wall (there is no way around)
+    assert route.min_clearance >= radius - 0.01
+    crossing = route.points[np.argmin(np.abs(route.points[:, 0] - 0.7))]
+    assert abs(crossing[1] - 0.4) < gap / 2 - radius + 0.02
+    # no shorter than the straight line, no longer than a modest detour
+    assert 1.0 - 1e-9 <= route.length < 1.1
+
+
+@pytest.mark.parametrize("gap", [0.10, 0.24])
+def test_no_route_where_the_footprint_cannot_pass(gap):
+    cmap = ClearanceMap(ARENA, wall_with_gap(gap), 0.01)
+    assert cmap.route(np.array([0.2, 0.4]), np.array([1.2, 0.4]), 0.13) is None
+    guide = Guide(0.13, 0.01, min_footprint=0.13)
+    assert (
+        guide.plan(ARENA, wall_with_gap(gap), np.array([0.2, 0.4]), np.array([1.2, 0.4]), 0.0)
+        is None
+    )
+    # without a route the carrot is the goal itself and the distance to go is straight
+    assert np.allclose(guide.carrot(np.array([0.2, 0.4])), [1.2, 0.4])
+    assert guide.remaining(np.array([0.2, 0.4])) == pytest.approx(1.0)
+
+
+def test_a_route_around_a_box_and_its_carrot():
+    box = np.array([[0.6, 0.25], [0.8, 0.25], [0.8, 0.55], [0.6, 0.55]])
+    guide = Guide(0.1, 0.01, lookahead=0.3)
+    start, goal = np.array([0.2, 0.4]), np.array([1.2, 0.4])
+    route = guide.plan(ARENA, [box], start, goal, 0.0)
+    assert route is not None
+    # around the box: the route is longer than the straight line by at least the detour
+    # over the box's half-height less nothing, and keeps the footprint from the box
+    cmap = ClearanceMap(ARENA, [box], 0.01)
+    assert route.length > 1.0 + 0.05
+    assert min(cmap.clearance_at(p) for p in route.points) >= 0.1 - 0.01
+    # the carrot lies on the route, lookahead along it; the distance to go falls by the
+    # distance travelled along the route
+    c = guide.carrot(start)
+    s_c, d_c = guide._project(c)
+    assert d_c < 1e-9
+    assert s_c == pytest.approx(0.3, abs=1e-6)
+    p = guide.point_at(0.5)
+    assert guide.remaining(p) == pytest.approx(route.length - 0.5, abs=1e-6)
+    assert guide.deviation(p + np.array([0.0, 0.05])) == pytest.approx(0.05, abs=0.02)
+
+
+def test_the_passage_ahead_is_the_narrowest_clearance_of_the_route():
+    gap = 0.3
+    guide = Guide(0.13, 0.01)
+    obstacles = wall_with_gap(gap)
+    guide.plan(ARENA, obstacles, np.array([0.2, 0.4]), np.array([1.2, 0.4]), 0.0)
+    cmap = guide.clearance_map(ARENA, obstacles)
+    # short of the gap the passage ahead is the clearance from the arena's left wall
+    # (x = 0.25 to 0.35: min(x, 0.68 - x) is 0.25); within reach of the gap it is the
+    # gap's half-width (the route runs through its middle)
+    assert guide.passage(cmap, np.array([0.25, 0.4]), 0.1) == pytest.approx(0.25, abs=0.011)
+    assert guide.passage(cmap, np.array([0.5, 0.4]), 0.6) == pytest.approx(gap / 2, abs=0.015)
+
+
+def test_the_dead_lock_monitor():
+    stalled = Progress(window=10.0, progress=0.03)
+    moving = Progress(window=10.0, progress=0.03)
+    slow = Progress(window=10.0, progress=0.03)
+    t = np.arange(0.0, 30.0, 0.15)
+    s_flags = [stalled.update(ti, 1.0 + 0.005 * np.sin(ti)) for ti in t]
+    m_flags = [moving.update(ti, 1.0 - 0.01 * ti) for ti in t]  # 10 cm in 10 s
+    slow_flags = [slow.update(ti, 1.0 - 0.002 * ti) for ti in t]  # 2 cm in 10 s
+    # no verdict before a whole window has passed; then a stall is one
+    first = t[s_flags.index(True)]
+    assert first == pytest.approx(10.0, abs=0.16)
+    assert not any(m_flags)
+    assert slow_flags.index(True) == s_flags.index(True)
+    stalled.reset()
+    assert not stalled.update(31.0, 1.0)
+
+
+def test_disc_polygon_circumscribes_its_disc():
+    poly = disc_polygon(np.array([0.3, 0.2]), 0.05, n=12)
+    e = np.roll(poly, -1, 0) - poly
+    r = np.array([0.3, 0.2]) - poly
+    centre_to_edges = np.abs(e[:, 0] * r[:, 1] - e[:, 1] * r[:, 0]) / np.linalg.norm(e, axis=1)
+    assert np.allclose(centre_to_edges, 0.05)
+
+
+@pytest.mark.parametrize(
+    ("points", "width"),
+    [
+        ([[0, 0], [1, 0], [1, 1], [0, 1]], 1.0),
+        ([[0, 0], [1, 0], [0.5, np.sqrt(3) / 2]], np.sqrt(3) / 2),  # equilateral: its height
+        ([[0, 0], [3, 0], [3, 0.5], [0, 0.5], [1, 0.2]], 0.5),  # an interior point changes nothing
+        ([[0, 0], [1, 1], [2, 2]], 0.0),
+    ],
+)
+def test_minimum_width(points, width):
+    assert minimum_width(points) == pytest.approx(width)
+    # invariant under rotation
+    a = 0.7
+    R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    assert minimum_width(np.asarray(points, float) @ R.T) == pytest.approx(width)
+
+
+def test_points_in_a_non_convex_polygon():
+    L = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], float)
+    pts = np.array([[0.5, 0.5], [1.5, 0.5], [0.5, 1.5], [1.5, 1.5], [3, 3], [-0.1, 1.0]])
+    assert points_in_polygon(pts, L).tolist() == [True, True, True, False, False, False]
+    # the orientation does not matter, and random points agree with the convex case
+    assert points_in_polygon(pts, L[::-1]).tolist() == [True, True, True, False, False, False]
+    rng = np.random.default_rng(0)
+    p = rng.uniform(-1, 3, size=(500, 2))
+    square = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
+    inside = (p >= 0).all(axis=1) & (p <= 2).all(axis=1)
+    assert (points_in_polygon(p, square) == inside).all()
