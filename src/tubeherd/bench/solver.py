@@ -41,6 +41,7 @@ import numpy as np
 
 from tubeherd.bench.problems import RecordedProblem, build_problem, load
 from tubeherd.control.mpc import terms
+from tubeherd.control.mpc.transcription import ALPHA_R
 from tubeherd.control.stages import EnvelopingProblem
 
 BASELINE = "opti-ipopt"
@@ -143,6 +144,7 @@ class OptiProblem:
             opti.subject_to(opti.bounded(ar.ymin + r_e, ca.vertcat(xk[1], xk[4]), ar.ymax - r_e))
             dchi = chi1 - chi2
             opti.subject_to(opti.bounded(lo**2, ca.dot(dchi, dchi), hi**2))
+            obj += ALPHA_R * ca.sumsqr(ref.distance_term(xk).residual)
             if envelop:
                 m, M = ref.m, (ref.m - 1) // 2
                 q = xk[6:]
@@ -159,6 +161,7 @@ class OptiProblem:
                 obj += self.w["alpha_t"] * ca.sumsqr(
                     terms.residual_target(chi1, chi2, q, self.p_t, self.r_t, r_e, s.k_t)
                 )
+                obj += self.w["alpha_w"] * ca.sumsqr(ref._wall_residuals(chi1, chi2, q))
             else:
                 pt = xk[6:8]
                 opti.subject_to(opti.bounded(ar.xmin + self.r_t, pt[0], ar.xmax - self.r_t))

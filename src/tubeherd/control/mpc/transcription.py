@@ -154,6 +154,10 @@ _COS_TURN = float(np.cos(np.pi / 4))
 #: cheapest one is the restart's (a way around what stands between).
 _PURSUIT_TURNS = (0.0, np.pi / 4, -np.pi / 4, np.pi / 2, -np.pi / 2)
 
+#: Weight of F_r (:meth:`ShootingProblem.distance_term`): 1 cm beyond d_max costs
+#: about 10 per stage, as much as (23) with the object 1 m from its goal.
+ALPHA_R = 1e3
+
 #: Commands per stage: [v1, w1, v2, w2].
 N_COMMANDS = 4
 
@@ -298,6 +302,35 @@ class ShootingProblem:
         mid, half = (hi**2 + lo**2) / 2, (hi**2 - lo**2) / 2
         return [((ca.dot(dchi, dchi) - mid) * (c / half), -c, c)]
 
+    def distance_term(self, x: ca.SX) -> Term:
+        """F_r: how far ||chi_1 - chi_2||^2 lies outside [d_min^2, d_max^2], relative to
+        the range, squared, with the fixed weight ALPHA_R. Zero inside the range; where
+        ``d_range`` has been widened to let the robots start outside it, it draws the
+        plan back in (without it the widened range let the distance ratchet up, solve
+        after solve, until the object slipped out of a straight tube)."""
+        d_lo, d_hi = self.controller.robot_distance
+        L = self.layout
+        dchi = x[L.chi(1)] - x[L.chi(2)]
+        s = ca.dot(dchi, dchi)
+        excess = ca.fmax(0.0, s - d_hi**2) + ca.fmax(0.0, d_lo**2 - s)
+        return Term("F_r", self._weights_sym["F_r"], excess / (d_hi**2 - d_lo**2))
+
+    def wall_residuals(self, discs: Sequence[tuple[ca.SX, Any]]) -> ca.SX:
+        """The walls as four hyperplanes of the max-margin term: the bump (20) of each
+        disc's (centre, radius) clearance from each wall within
+        ``controller.guidance.wall_margin`` (none when it is 0)."""
+        from tubeherd.avoidance.maxmargin import r_h
+
+        d_min = self.controller.guidance.wall_margin
+        if d_min <= 0:
+            return ca.SX(0, 1)
+        a = self.arena
+        out = []
+        for h, r in discs:
+            for d in (h[0] - a.xmin, a.xmax - h[0], h[1] - a.ymin, a.ymax - h[1]):
+                out.append(r_h(d - r, d_min))
+        return ca.vertcat(*out)
+
     def d_range(self, x_init: np.ndarray) -> np.ndarray:
         """[lo, hi] of (7e) / (22d) for a solve from ``x_init``: [d_min, d_max], widened
         to take in the measured distance."""
@@ -348,6 +381,7 @@ class ShootingProblem:
         self._J = J
         self._Q_u = Q_u
         self._d_range = self.param("d_range", 2)
+        weights = {**weights, "F_r": ca.SX(ALPHA_R)}
         self._weights_sym = weights
         N, nu, nx = self.N, self.n_u, self.nx
         x_init = self._psyms[self.parameter_names.index("x_init")]
@@ -405,6 +439,7 @@ class ShootingProblem:
             terms = [self.input_term(U[k])] if k < N else []
             if k >= 1:
                 terms += self.state_terms(X[k], U[k][N_COMMANDS:] if k < N and self.n_z else None)
+                terms.append(self.distance_term(X[k]))
             for t in terms:
                 value = ca.sumsqr(t.residual) - t.offset
                 raw[t.name] = raw[t.name] + value
@@ -501,7 +536,7 @@ class ShootingProblem:
         x, u = ca.SX.sym("x", 6), ca.SX.sym("u", self.n_u)
         x_next = self.robots_step(x, u)
         X0, X1 = full_state(x), full_state(x_next)
-        terms = [self.input_term(u), *self.state_terms(X1)]
+        terms = [self.input_term(u), *self.state_terms(X1), self.distance_term(X1)]
         res = [ca.sqrt(t.weight) * ca.vec(t.residual) for t in terms]
         bounded = np.flatnonzero(np.isfinite(self._lbx_state) | np.isfinite(self._ubx_state))
         cons = [(X1[int(i)], None, None) for i in bounded]
