@@ -108,12 +108,15 @@ def test_retry_drops_the_task_terms_and_keeps_the_safety_terms(ctrl):
     script = Script(_result(0, False, violation=1.0), _result(30, True))
     u = _steps(ctrl, script, 1)
     first, retry = script.calls
-    assert first["weights"] is None and first["steer_active"] in (True, False)
+    # the first solve overrides no weight but the wall term's, off outside the approach
+    assert ctrl.phase == "envelop" and first["weights"] == {"alpha_w": 0.0}
+    assert first["steer_active"] in (True, False)
     assert retry["weights"] == {
         "alpha_u": s.alpha_u,
         "alpha_d": 0.0,
         "alpha_t": s.alpha_t,
         "alpha_o": s.alpha_o,
+        "alpha_w": 0.0,
     }
     assert retry["alpha_theta"] == 0.0 and retry["steer_active"] is False
     np.testing.assert_allclose(u[0], [0.030, 0.0, 0.030, 0.0])

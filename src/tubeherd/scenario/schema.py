@@ -410,6 +410,12 @@ class EnvelopingSettings(_Model):
         "fig8c stall in contact",
     )
     alpha_o: NonNegFloat = Field(100.0, description="weight alpha_o of the obstacle term (19), 1")
+    alpha_w: NonNegFloat = Field(
+        100.0,
+        description="weight of the wall term while approaching (guidance on): the robots and "
+        "the feature points keep controller.guidance.wall_margin from the walls by the bump "
+        "(20) on each wall; off while enveloping, where the object may lie at a wall, 1",
+    )
     Q_u: Weights4 = Field(
         (1.0, 0.1, 1.0, 0.1), description="diagonal of Q_u in (8), [s^2/m^2, s^2, ...]"
     )

@@ -74,7 +74,7 @@ class EnvelopingProblem(ShootingProblem):
         back end's default (the SQP's, seconds once; not fatrop's or IPOPT's).
     """
 
-    weight_names = ("alpha_u", "alpha_d", "alpha_t", "alpha_o")
+    weight_names = ("alpha_u", "alpha_d", "alpha_t", "alpha_o", "alpha_w")
 
     def __init__(
         self,
@@ -119,7 +119,7 @@ class EnvelopingProblem(ShootingProblem):
         self._target = self.param("target", 2)
         self._r_t = self.param("r_t", 1)[0]
         a = {name: self.param(name, 1)[0] for name in ("alpha_u", "alpha_d", "alpha_theta")}
-        a.update({name: self.param(name, 1)[0] for name in ("alpha_t", "alpha_o")})
+        a.update({name: self.param(name, 1)[0] for name in ("alpha_t", "alpha_o", "alpha_w")})
         steer_active = self.param("steer_active", 1)[0]
         self.avoidance.declare(self.param)
         self.build(
@@ -130,6 +130,7 @@ class EnvelopingProblem(ShootingProblem):
                 "F_theta": a["alpha_theta"] * steer_active,
                 "F_t": a["alpha_t"],
                 "F_o": a["alpha_o"],
+                "F_w": a["alpha_w"],
             },
             s.Q_u,
         )
@@ -165,7 +166,15 @@ class EnvelopingProblem(ShootingProblem):
                 w["F_o"],
                 ca.vertcat(*avoidance_residuals(self.avoidance, pts, z), ca.SX(0, 1)),
             ),
+            Term("F_w", w["F_w"], self._wall_residuals(chi1, chi2, q)),
         ]
+
+    def _wall_residuals(self, chi1: ca.SX, chi2: ca.SX, q: ca.SX) -> ca.SX:
+        """The wall term of the approach: the robots' rims and the feature points (the
+        tube sags between them, so they keep the whole margin)."""
+        r_e = self.robots.radius
+        markers = [(q[2 * j : 2 * j + 2], 0.0) for j in range(self.m)]
+        return self.wall_residuals([(chi1, r_e), (chi2, r_e), *markers])
 
     def input_constraints(self, x: ca.SX, u: ca.SX) -> list[Constraint]:
         """The avoidance method's constraints on its variables (none for max-margin)."""
@@ -374,7 +383,13 @@ class EnvelopingController(MPCController):
 
     def _retry_weights(self) -> dict[str, float]:
         s = self.settings
-        return {"alpha_u": s.alpha_u, "alpha_d": 0.0, "alpha_t": s.alpha_t, "alpha_o": s.alpha_o}
+        return {
+            "alpha_u": s.alpha_u,
+            "alpha_d": 0.0,
+            "alpha_t": s.alpha_t,
+            "alpha_o": s.alpha_o,
+            "alpha_w": s.alpha_w if self.phase == "approach" else 0.0,
+        }
 
     # -------------------------------------------------------------- the approach
 
@@ -527,6 +542,8 @@ class EnvelopingController(MPCController):
             obstacles = self.problem.avoidance.feedback(points, obs.obstacles)
             n_obs = len(obstacles)
 
+            walls = {} if self.phase == "approach" else {"alpha_w": 0.0}
+
             def solve(weights: dict[str, float] | None) -> MPCResult:
                 return self.problem.solve(
                     obs.robots,
@@ -537,7 +554,7 @@ class EnvelopingController(MPCController):
                     obstacles,
                     alpha_theta=a_theta if weights is None else 0.0,
                     steer_active=steer and weights is None,
-                    weights=weights,
+                    weights={**(weights or {}), **walls} or None,
                     warm=self._plan,
                     shift=self._plan_index,
                     target=target,

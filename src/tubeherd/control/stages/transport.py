@@ -14,7 +14,6 @@ import casadi as ca
 import numpy as np
 
 from tubeherd.avoidance import avoidance_residuals, make_avoidance
-from tubeherd.avoidance.maxmargin import r_h
 from tubeherd.control.mpc import terms
 from tubeherd.control.mpc.controller import (
     MPCController,
@@ -128,19 +127,9 @@ class TransportProblem(ShootingProblem):
     def _wall_residuals(
         self, chi1: ca.SX, chi2: ca.SX, p_t: ca.SX, r_t: ca.SX | None = None
     ) -> ca.SX:
-        """The walls as four hyperplanes of the max-margin term: the bump (20) of each
-        point's clearance from each wall (the robots' rims, the object's circle) within
-        ``controller.guidance.wall_margin`` (off when it is 0)."""
-        d_min = self.controller.guidance.wall_margin
-        if d_min <= 0:
-            return ca.SX(0, 1)
-        a, r_e = self.arena, self.robots.radius
-        out = []
-        r_t = self._r_t if r_t is None else r_t
-        for h, r in ((chi1, r_e), (chi2, r_e), (p_t, r_t)):
-            for d in (h[0] - a.xmin, a.xmax - h[0], h[1] - a.ymin, a.ymax - h[1]):
-                out.append(r_h(d - r, d_min))
-        return ca.vertcat(*out)
+        """The wall term of the transport: the robots' rims and the object's circle."""
+        r_e, r_t = self.robots.radius, self._r_t if r_t is None else r_t
+        return self.wall_residuals([(chi1, r_e), (chi2, r_e), (p_t, r_t)])
 
     def input_constraints(self, x: ca.SX, u: ca.SX) -> list[Constraint]:
         """(22f) times ||chi_1 - chi_2||: (x1 - x2) dy - (y1 - y2) dx >= 0; and the
