@@ -371,3 +371,39 @@ def test_transport_obstacle_on_the_way(transport_solutions):
         d = np.array([float(d_hyperplane(ca.DM(h), ca.DM(w), b)) for h in pts])
         assert d.min() >= 0.0
         assert free.robots[:, :, 1].max() > 0.66  # the free solution would have crossed it
+
+
+def test_separating_hyperplanes_separate_the_hulls_at_every_stage():
+    """--avoidance separating: in a converged plan with a box 8 cm ahead of robot 1, every
+    stage's hyperplane (a_k, b_k) has the box's corners on its far side (a^T o + b <= 0)
+    and ||a_k|| <= 1, so a_k^T h + b_k is at most h's distance to the box; the plan's
+    points lie on the near side (a^T h + b >= 0) and at least that far from the box.
+    (This cold start takes fatrop 94 iterations; the limit is raised to 300.)"""
+    from tubeherd.model.geometry import polygon_distance
+
+    P = EnvelopingProblem(
+        CTRL.model_copy(update={"avoidance": "separating", "max_iter": 300}),
+        ROBOTS,
+        ARENA,
+        M_MARKERS,
+        n_obstacles=1,
+        solver="fatrop",
+        jit=False,
+    )
+    robots, q, J, p_t, r_t = paper_start()
+    box = Rect(0.46, 0.33, 0.54, 0.38).corners()
+    feedback = P.avoidance.feedback(np.vstack([robots[0, :2], q, robots[1, :2]]), [box])
+    res = P.solve(robots, q, J, p_t, r_t, feedback, alpha_theta=steer_weight(robots, q, J, p_t))
+    assert res.success, res.status
+    check_common_constraints(res, P)
+    assert res.variables.shape == (CTRL.horizon, 3)
+    for k, (a0, a1, b) in enumerate(res.variables):
+        a = np.array([a0, a1])
+        assert np.linalg.norm(a) <= 1 + 1e-6
+        assert (box @ a + b).max() <= 1e-6
+        pts = np.vstack([res.robots[k, 0, :2], res.markers[k], res.robots[k, 1, :2]])
+        bound = pts @ a + b
+        if k >= 1:
+            assert bound.min() >= -1e-6
+        dist = np.array([polygon_distance(p[None], box) for p in pts])
+        assert np.all(dist >= bound - 1e-6)

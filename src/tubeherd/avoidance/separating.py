@@ -37,8 +37,10 @@ __all__ = ["Separating"]
 #: with more vertices is replaced by its bounding rectangle (conservative), one with
 #: fewer is padded by repeating vertices (no duplicated constraint otherwise).
 VERTICES = 4
-#: Weight of the regularisation of the hyperplanes toward the feedback's, 1/m^2.
-REGULARISATION = 1e-2
+#: Weight of the regularisation of the hyperplanes toward the feedback's, 1/m^2. At
+#: 1e-2 the variables of a stage with no point near its obstacle were all but free,
+#: and fatrop took 254 iterations on the cold start of the tests (10: 94).
+REGULARISATION = 10.0
 
 
 class Separating(AvoidanceMethod):
@@ -70,7 +72,7 @@ class Separating(AvoidanceMethod):
 
     def residuals(self, points: Sequence[ca.SX], z: ca.SX | None = None) -> list[ca.SX]:
         res = [
-            active * r_h(ca.dot(a, h) + b, self.d_min)
+            active * r_sep(ca.dot(a, h) + b, self.d_min)
             for a, b, active in self._planes(z)
             for h in points
         ]
@@ -119,6 +121,16 @@ class Separating(AvoidanceMethod):
     def initial(self, feedback: Sequence[Any]) -> np.ndarray:
         v = self.values(feedback)
         return np.concatenate([v[f"plane{k}"] for k in range(self.slots)])
+
+
+def r_sep(d: ca.SX, d_min: float) -> ca.SX:
+    """The residual of the bump (20) (:func:`~tubeherd.avoidance.maxmargin.r_h`) for
+    d >= 0, continued for d < 0 by sqrt(2) (1 + (pi d / (2 d_min))^2 / 2), which grows
+    where (20) held at 2 is flat: with the hyperplanes free, a plan whose point crossed
+    one would find no gradient back, and the solver wandered (fatrop stopped at its
+    iteration limit at 14 times the optimal cost on the tests' cold start). C1 at d = 0."""
+    inside = np.sqrt(2.0) * (1.0 + 0.5 * (np.pi * ca.fmin(d, 0.0) / (2.0 * d_min)) ** 2)
+    return ca.if_else(d < 0, inside, r_h(d, d_min))
 
 
 def _pad(hull: np.ndarray) -> np.ndarray:
