@@ -66,7 +66,7 @@ def test_table1_counts_enveloped_runs_that_never_touched(results):
     assert d["table1"]["2x4"] == {"runs": 3, "maxmargin": 2, "apf": 1}
     assert d["table1"]["1x4"] == {"runs": 3, "maxmargin": 3, "apf": 1}
     assert d["table1"]["1x2"] == {"runs": 3, "maxmargin": 0, "apf": 1}
-    assert d["table1_centred"]["2x4"] == {"runs": 3, "maxmargin": 3, "apf": 3}
+    assert d["table1_centred"]["2x4"] == {"runs": 3, "maxmargin": 3, "apf": 3, "separating": 3}
 
 
 def test_table2_is_every_solve_of_the_table1_enveloping(results):

@@ -36,6 +36,8 @@ CENTRED = ("obstacles.0.center=[0.87, 0.36]",)
 ENVELOP_LIMIT = ("simulation.time_limit=60",)
 FIGURES = ("fig8a", "fig8b", "fig8c", "fig9a", "fig9b", "fig9c", "fig9d")
 METHODS = ("maxmargin", "apf")
+# The face-on layout also runs tubeherd's separating hyperplanes (not in the paper).
+CENTRED_METHODS = (*METHODS, "separating")
 SCALING_M = (3, 5, 7, 9)
 SCALING_SCENARIO = "table1_2x4"
 
@@ -109,9 +111,12 @@ def _passed(outcome: str, min_obstacle_m: float | None) -> bool:
 
 def jobs_for(out: Path, runs: int) -> list[Job]:
     jobs = []
-    for layout, extra in (("table1", ()), ("table1_centred", CENTRED)):
+    for layout, extra, methods in (
+        ("table1", (), METHODS),
+        ("table1_centred", CENTRED, CENTRED_METHODS),
+    ):
         for size in TABLE1:
-            for method in METHODS:
+            for method in methods:
                 for seed in range(runs):
                     jobs.append(
                         Job(
@@ -186,13 +191,15 @@ def _stats_s(times: list[float]) -> dict[str, float | None]:
     }
 
 
-def _table1(results: dict[str, dict[str, Any]], layout: str, runs: int, times=None):  # noqa: ANN001
+def _table1(
+    results: dict[str, dict[str, Any]], layout: str, runs: int, times=None, methods=METHODS
+):  # noqa: ANN001
     table: dict[str, dict[str, Any]] = {}
     rows: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for size in TABLE1:
         table[size] = {"runs": runs}
         rows[size] = {}
-        for method in METHODS:
+        for method in methods:
             rs = [results[f"{layout}/{size}/{method}/{seed}"] for seed in range(runs)]
             table[size][method] = sum(_table1_success(r["summary"]) for r in rs)
             rows[size][method] = [_run_row(r) for r in rs]
@@ -205,7 +212,7 @@ def _table1(results: dict[str, dict[str, Any]], layout: str, runs: int, times=No
 def summarise(results: dict[str, dict[str, Any]], runs: int) -> dict[str, Any]:
     times: dict[str, list[float]] = {m: [] for m in METHODS}
     table1, table1_runs = _table1(results, "table1", runs, times)
-    centred, centred_runs = _table1(results, "table1_centred", runs)
+    centred, centred_runs = _table1(results, "table1_centred", runs, methods=CENTRED_METHODS)
     figures = {name: _run_row(results[f"figure/{name}"]) for name in FIGURES}
     scaling = {
         str(m): {method: _scaling_row(results[f"scaling/{m}/{method}"]) for method in METHODS}
@@ -371,11 +378,12 @@ def render(d: dict[str, Any], out: Path) -> str:
         "The same obstacles moved to x = 0.87 m, so that robot 1 and the right half of "
         "the tube head straight for them (a face-on approach).",
         "",
-        "| obstacle | max-margin | APF |",
-        "|---|---|---|",
+        "| obstacle | max-margin | APF | separating hyperplanes (tubeherd) |",
+        "|---|---|---|---|",
     ]
     for size, row in d["table1_centred"].items():
-        lines.append(f"| {size} cubes | {row['maxmargin']}/{runs} | {row['apf']}/{runs} |")
+        cells = " | ".join(f"{row.get(m, '-')}/{runs}" for m in CENTRED_METHODS)
+        lines.append(f"| {size} cubes | {cells} |")
     lines += [
         "",
         "| obstacle | method | seed | outcome | enveloping s | min obstacle clearance | reason |",
