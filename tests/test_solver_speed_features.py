@@ -124,7 +124,12 @@ def test_sqp_reaches_fatrops_objective_on_recorded_problems(recorded, kind):
 def test_opti_baseline_reaches_the_same_objective(recorded, kind):
     from tubeherd.bench.solver import OptiProblem
 
-    p = _pick(recorded, kind)
+    import copy
+
+    p = copy.deepcopy(_pick(recorded, kind))
+    # the same objective, not the same speed: from the same start IPOPT on the Opti
+    # takes many more iterations on some problems (348 against 24 on this one)
+    p.setup["controller"].update(max_iter=500, max_cpu_time=60.0)
     ref = build_problem(p, solver="ipopt")
     ours = ref.solve(**p.solve_kwargs())
     base = OptiProblem(ref, kind).solve(p)

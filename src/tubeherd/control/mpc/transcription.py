@@ -589,7 +589,7 @@ class ShootingProblem:
             turns = np.round((states[1, h] - x_init[h]) / (2 * np.pi))
             states[1:, h] -= 2 * np.pi * turns
         states[0] = x_init
-        prev_z = warm.variables
+        prev_z = getattr(warm, "variables", None)
         if nz and prev_z is not None and prev_z.shape == (N, nz) and np.all(np.isfinite(prev_z)):
             zs[: N - s] = prev_z[s:]  # the plan's own variables, shifted; z0 for the rest
         return self.interleave(states, np.hstack([cmds, zs]))
