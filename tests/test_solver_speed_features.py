@@ -122,9 +122,9 @@ def test_sqp_reaches_fatrops_objective_on_recorded_problems(recorded, kind):
 
 @pytest.mark.parametrize("kind", ["envelop", "transport"])
 def test_opti_baseline_reaches_the_same_objective(recorded, kind):
-    from tubeherd.bench.solver import OptiProblem
-
     import copy
+
+    from tubeherd.bench.solver import OptiProblem
 
     p = copy.deepcopy(_pick(recorded, kind))
     # the same objective, not the same speed: from the same start IPOPT on the Opti
