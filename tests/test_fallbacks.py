@@ -151,3 +151,41 @@ def test_transport_retry_drops_the_distance_term(base):
         "alpha_o": s.alpha_o,
         "alpha_w": s.alpha_w,  # the walls stay (guidance on, far from the receptacle)
     }
+
+
+def test_the_feasibility_threshold_of_an_early_stop(ctrl):
+    """An early stop is used up to a violation of 1e-6 (FEASIBLE) and not beyond: at
+    1.5e-6 the chain moves on to the retry."""
+    u = _steps(ctrl, Script(_result(7, False, violation=1e-6)), 1)
+    assert ctrl.last.fallback == "suboptimal"
+    np.testing.assert_allclose(u[0], [0.007, 0.0, 0.007, 0.0])
+    ctrl.reset()
+    u = _steps(ctrl, Script(_result(7, False, violation=1.5e-6), _result(50, True)), 1)
+    assert ctrl.last.fallback == "retry"
+    np.testing.assert_allclose(u[0], [0.050, 0.0, 0.050, 0.0])
+
+
+def test_every_counter_of_the_chain_over_a_crafted_run(ctrl):
+    """A plan, N_s failures covered by it, a failed retry (a stop), then a failure whose
+    retry works: each counter as the chain's rules give it, from zero, and fallbacks
+    = retries_ok + plan_fallbacks + safe_stops."""
+    s = ctrl.stats
+    assert (s.n_solves, s.failures, s.suboptimal, s.retries, s.retries_ok) == (0, 0, 0, 0, 0)
+    assert (s.plan_fallbacks, s.safe_stops, s.stale_stops, s.restarts, s.restarts_kept) == (
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    bad = [_result(900, False, violation=1.0) for _ in range(N_S + 1)]
+    script = Script(
+        _result(0, True), *bad, _result(500, False, violation=1.0), bad[0], _result(30, True)
+    )
+    u = _steps(ctrl, script, 2 * N_S + 2)
+    np.testing.assert_allclose(u[2 * N_S], 0.0)  # the stop
+    np.testing.assert_allclose(u[2 * N_S + 1], [0.030, 0.0, 0.030, 0.0])  # the retry's plan
+    assert (s.failures, s.suboptimal, s.retries, s.retries_ok) == (N_S + 2, 0, 2, 1)
+    assert (s.plan_fallbacks, s.safe_stops, s.stale_stops, s.restarts) == (N_S, 1, 0, 0)
+    assert s.n_solves == len(script.calls) == 1 + N_S + 2 + 2
+    assert s.fallbacks == 1 + N_S + 1
