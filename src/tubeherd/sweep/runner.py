@@ -262,16 +262,23 @@ def _straight_line_s(sc: Any) -> float:
     return float((np.linalg.norm(mid - p_t) + np.linalg.norm(p_t - T_z)) / sc.robots.v_max)
 
 
-def _line(spec: RunSpec, sc: Any, s: dict[str, Any], cause: str) -> dict[str, Any]:
-    sol = s["solver"]
-    bound = _straight_line_s(sc)
-    total = s["times"]["total_s"]
+def _identity(spec: RunSpec) -> dict[str, Any]:
+    """The fields of a result line that name its run."""
     return {
         "run_id": spec.run_id,
         "scene": spec.scene,
         "difficulty": spec.difficulty,
         "variant": spec.variant,
         "seed": spec.seed,
+    }
+
+
+def _line(spec: RunSpec, sc: Any, s: dict[str, Any], cause: str) -> dict[str, Any]:
+    sol = s["solver"]
+    bound = _straight_line_s(sc)
+    total = s["times"]["total_s"]
+    return {
+        **_identity(spec),
         "outcome": s["outcome"],
         "success": bool(s["success"]),
         "cause": cause,
@@ -291,11 +298,7 @@ def _line(spec: RunSpec, sc: Any, s: dict[str, Any], cause: str) -> dict[str, An
 
 def _crashed(spec: RunSpec, reason: str) -> dict[str, Any]:
     return {
-        "run_id": spec.run_id,
-        "scene": spec.scene,
-        "difficulty": spec.difficulty,
-        "variant": spec.variant,
-        "seed": spec.seed,
+        **_identity(spec),
         "outcome": "crashed",
         "success": False,
         "cause": "crashed",
