@@ -8,7 +8,7 @@ STAMP := .venv/.installed
 # when they are missing; otherwise it says which to install.
 GL_PACKAGES := libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0 libgl1
 
-.PHONY: demo test clean gl
+.PHONY: demo test mutation clean gl
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv .venv
@@ -28,9 +28,15 @@ gl:
 	else echo "make: rendering the camera needs EGL: sudo apt-get install $(GL_PACKAGES)" >&2; fi
 
 test: $(STAMP) gl
-	.venv/bin/ruff check src tests examples
-	.venv/bin/ruff format --check src tests examples
+	.venv/bin/ruff check src tests examples tools
+	.venv/bin/ruff format --check src tests examples tools
 	MPLBACKEND=Agg OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -q
 
+# Mutation testing of the fallback chain, the supervisor, the avoidance methods and the
+# completion tests (tools/mutation.py); not part of `make test`.
+mutation: $(STAMP)
+	$(PY) -m pip show mutmut >/dev/null 2>&1 || $(PY) -m pip install --quiet -e '.[test,mutation]'
+	$(PY) tools/mutation.py
+
 clean:
-	rm -rf .venv out
+	rm -rf .venv out mutants

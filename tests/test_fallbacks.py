@@ -189,3 +189,79 @@ def test_every_counter_of_the_chain_over_a_crafted_run(ctrl):
     assert (s.plan_fallbacks, s.safe_stops, s.stale_stops, s.restarts) == (N_S, 1, 0, 0)
     assert s.n_solves == len(script.calls) == 1 + N_S + 2 + 2
     assert s.fallbacks == 1 + N_S + 1
+
+
+def _early(u0: float) -> MPCResult:
+    return _result(u0, False, violation=1e-7)
+
+
+def _bad() -> MPCResult:
+    return _result(900, False, violation=1.0)
+
+
+def test_each_branch_counts_every_time_it_is_taken(ctrl):
+    """Each branch twice (the plan dropped in between): every counter adds one per
+    branch taken, the period's ``fallback`` names the branch, and every call is a solve."""
+    s = ctrl.stats
+    _steps(ctrl, Script(_early(1), _early(2)), N_S + 1)
+    assert ctrl.last.fallback == "suboptimal" and (s.failures, s.suboptimal) == (2, 2)
+    ctrl.reset()
+    _steps(ctrl, Script(_result(0, True), _bad(), _bad()), N_S + 2)
+    assert ctrl.last.fallback == "plan" and s.plan_fallbacks == 2
+    ctrl.reset()
+    u = _steps(ctrl, Script(*[_bad() for _ in range(4)]), 2)
+    np.testing.assert_array_equal(u, np.zeros((2, 4)))
+    assert ctrl.last.fallback == "stop" and (s.safe_stops, s.retries, s.retries_ok) == (2, 2, 0)
+    ctrl.reset()
+    _steps(ctrl, Script(_bad(), _result(10, True)), 1)
+    ctrl.reset()
+    u = _steps(ctrl, Script(_bad(), _result(20, True)), 1)
+    np.testing.assert_allclose(u[0], [0.020, 0.0, 0.020, 0.0])
+    assert ctrl.last.fallback == "retry" and (s.retries, s.retries_ok) == (4, 2)
+    assert s.failures == 8 and s.n_solves == 2 + 3 + 4 + 4
+    assert s.fallbacks == s.retries_ok + s.plan_fallbacks + s.safe_stops == 6
+
+
+def test_a_converged_retry_is_used_whatever_violation_it_reports(ctrl):
+    """The solver's own convergence test stands: a converged retry is applied even with
+    a violation above FEASIBLE (IPOPT's default tolerance is 1e-4)."""
+    u = _steps(ctrl, Script(_bad(), _result(30, True, violation=1e-4)), 1)
+    assert ctrl.last.fallback == "retry" and ctrl.stats.retries_ok == 1
+    np.testing.assert_allclose(u[0], [0.030, 0.0, 0.030, 0.0])
+
+
+def test_a_restart_is_two_solver_calls_each_counted_and_logged(ctrl):
+    """A restart (``other``: the call not kept) is two solves: both times, iterations
+    and statuses recorded in call order, ``restarts_kept`` only when the second won."""
+    from dataclasses import replace
+
+    from tubeherd.control.mpc.controller import SolveRecord
+
+    first = replace(_result(0, True), other=(False, "iteration limit", 25, 0.02), restarted=True)
+    second = replace(_result(100, True), other=(True, "ok", 12, 0.03), restarted=False)
+    _steps(ctrl, Script(first, second), N_S + 1)
+    s = ctrl.stats
+    assert (s.restarts, s.restarts_kept, s.n_solves) == (2, 1, 4)
+    assert s.statuses == ["iteration limit", "ok", "ok", "ok"]
+    assert s.iterations == [25, 10, 12, 10]
+    assert s.solve_times == [0.02, 0.01, 0.03, 0.01]
+    assert ctrl.last.attempts == (
+        SolveRecord(True, "ok", 12, 0.03),
+        SolveRecord(True, "ok", 10, 0.01),
+    )
+
+
+def test_poses_older_than_the_stale_limit_stop_the_robots_at_the_limit_not(ctrl):
+    """Robots' poses aged exactly ``stale_limit`` are used; older ones stop the robots
+    without a solve, drop the plan and count a stale stop."""
+    from dataclasses import replace
+
+    limit = ctrl.scenario.controller.stale_limit
+    script = Script(_result(0, True), _result(100, True))
+    ctrl.problem.solve = script
+    ctrl.step(replace(_obs(ctrl), age={"robots": limit, "markers": 5 * limit}))
+    assert len(script.calls) == 1 and ctrl.last.fallback == ""
+    u = ctrl.step(replace(_obs(ctrl), age={"robots": 1.01 * limit}))
+    np.testing.assert_array_equal(np.asarray(u), np.zeros(4))
+    assert ctrl.last.fallback == "stale" and ctrl.stats.stale_stops == 1
+    assert len(script.calls) == 1 and ctrl._plan is None

@@ -140,3 +140,98 @@ def test_clearances_match_the_geometry_of_a_still_scene(base):
     # measured 0.09869 m against the elastica's 0.09889 m
     assert s["clearance"]["min_wall_m"] == pytest.approx(0.2 - h - tube_r, abs=1e-3)
     assert s["robot_distance_m"]["min"] == pytest.approx(0.2, abs=1e-3)
+
+
+# ------------------------------------------------------------- the supervisor, pure
+
+
+class Judge:
+    """A stage controller whose completion and regression are scripted by the time of
+    the observation asked about; it keeps the observations it was asked about."""
+
+    outcome = "judged"
+
+    def __init__(self, done_at=(), back_at=(), back_to="a"):
+        self.done_at, self.back_at, self.back_to = set(done_at), set(back_at), back_to
+        self.asked: list = []
+
+    def done(self, obs):
+        self.asked.append(obs)
+        return f"done at {obs.t}" if obs.t in self.done_at else None
+
+    def regress(self, obs):
+        return (self.back_to, f"back at {obs.t}") if obs.t in self.back_at else None
+
+
+def _at(t):
+    from tubeherd.core import Observation, Rect
+
+    r = Rect(0.0, 0.0, 1.0, 1.0)
+    return Observation(t, np.zeros((2, 3)), np.zeros((3, 2)), (), (), r, r)
+
+
+def test_the_supervisor_walks_a_table_of_three_and_records_every_transition():
+    """Each stage done moves to the next (the last to DONE), a regression to the stage
+    it names; every transition is kept with its time, source, target and reason, and
+    each controller is asked about the observation itself."""
+    from tubeherd.runner import DONE, Supervisor, Transition
+
+    ctrls = {
+        "a": Judge(done_at={1, 4}),
+        "b": Judge(done_at={2, 5}),
+        "c": Judge(done_at={6}, back_at={3}),
+    }
+    sup = Supervisor(stages=("a", "b", "c"))
+    stages = []
+    for t in range(1, 8):
+        obs = _at(float(t))
+        stages.append(sup.update(obs, ctrls))
+        if t <= 6:
+            asked = ctrls[[tr.source for tr in sup.transitions if tr.t == t][0]].asked
+            assert asked[-1] is obs
+    assert stages == ["b", "c", "a", "b", "c", DONE, DONE]
+    assert sup.transitions == [
+        Transition(1.0, "a", "b", "done at 1.0"),
+        Transition(2.0, "b", "c", "done at 2.0"),
+        Transition(3.0, "c", "a", "back at 3.0"),
+        Transition(4.0, "a", "b", "done at 4.0"),
+        Transition(5.0, "b", "c", "done at 5.0"),
+        Transition(6.0, "c", DONE, "done at 6.0"),
+    ]
+    assert len(ctrls["c"].asked) == 2  # t = 3 and 6; at t = 7 the mission is DONE: no one asked
+
+
+def test_the_supervisor_refuses_a_bad_table_and_a_regression_forward():
+    from tubeherd.runner import Supervisor
+
+    for table in ((), ("a", "b", "a")):
+        with pytest.raises(ValueError, match=r"distinct stage names, got \["):
+            Supervisor(stages=table)
+    sup = Supervisor(stages=("a", "b", "c"))
+    ctrls = {"a": Judge(back_at={1}, back_to="c"), "b": Judge(), "c": Judge()}
+    with pytest.raises(ValueError, match="stage a went back to c, not an earlier stage"):
+        sup.update(_at(1.0), ctrls)
+    assert sup.stage == "a" and sup.transitions == []
+
+
+def test_mission_end_the_time_limit_is_reached_at_it_and_contacts_are_named():
+    from tubeherd.core import GroundTruth
+    from tubeherd.runner import COLLISIONS, Supervisor, mission_end
+
+    sup = Supervisor(stages=("a",))
+    ctrls = [Judge()]
+    assert mission_end(sup, ctrls, _at(59.85), None, 60.0) is None
+    assert mission_end(sup, ctrls, _at(60.0), None, 60.0) == (
+        "timeout",
+        "time limit 60.0 s reached",
+    )
+    contacts = dict.fromkeys(COLLISIONS, False) | {"tube_obstacle": True, "robot_wall": True}
+    truth = GroundTruth(
+        1.5, np.zeros((1, 3)), np.zeros((5, 2)), 1.0, {}, contacts, 0.0, np.zeros(2)
+    )
+    assert mission_end(sup, ctrls, _at(1.5), truth, 60.0) == (
+        "collision",
+        "contact tube_obstacle, robot_wall at t = 1.50 s",
+    )
+    sup.update(_at(2.0), {"a": Judge(done_at={2.0})})
+    assert mission_end(sup, ctrls, _at(2.0), truth, 60.0) == ("judged", "done at 2.0")
