@@ -398,3 +398,79 @@ def test_other_qp_solvers_agree(qp_solver):
     triangle = np.array([[0.5, 3.5], [3.0, 1.0], [4.0, 4.0]])
     plane = max_margin_hyperplane(triangle, SQUARE, method="qp", qp_solver=qp_solver)
     assert_plane(plane, w=[1.0, 1.0], b=-3.0, margin=np.sqrt(2.0), tol=1e-6)
+
+
+# ------------------------------------------------- separating hyperplanes: the feedback
+
+
+def _rectangle_area(r: np.ndarray) -> float:
+    e1, e2 = r[1] - r[0], r[3] - r[0]
+    assert abs(e1 @ e2) < 1e-9 * (1 + e1 @ e1)  # a right angle
+    np.testing.assert_allclose(r[2], r[1] + e2, atol=1e-9)
+    return float(np.linalg.norm(e1) * np.linalg.norm(e2))
+
+
+@pytest.mark.parametrize("shape", ["hexagon", "octagon"])
+def test_separating_pads_a_hull_of_many_vertices_by_its_least_area_rectangle(shape):
+    """More than VERTICES vertices: the rectangle holding the hull with the least area
+    (the regular hexagon's is 2 x sqrt(3) r^2), checked against a search over angles."""
+    from tubeherd.avoidance.separating import VERTICES, _pad
+
+    n = 6 if shape == "hexagon" else 8
+    a = 0.3 + 2 * np.pi * np.arange(n) / n
+    hull = np.column_stack([np.cos(a), np.sin(a)]) * ([1.0, 1.0] if n == 6 else [2.0, 0.7])
+    hull = hull + [0.4, -0.2]
+    r = _pad(hull)
+    assert r.shape == (VERTICES, 2)
+    area = _rectangle_area(r)
+    e = (r[1] - r[0]) / np.linalg.norm(r[1] - r[0])
+    n_ = np.array([-e[1], e[0]])
+    for p in hull:  # every vertex inside (or on) the rectangle
+        s, t = (p - r[0]) @ e, (p - r[0]) @ n_
+        assert -1e-9 <= s <= np.linalg.norm(r[1] - r[0]) + 1e-9
+        assert -1e-9 <= abs(t) <= np.linalg.norm(r[3] - r[0]) + 1e-9
+    phis = np.linspace(0, np.pi, 3601)
+    dirs = np.column_stack([np.cos(phis), np.sin(phis)])
+    s, t = hull @ dirs.T, hull @ np.column_stack([-dirs[:, 1], dirs[:, 0]]).T
+    brute = ((s.max(0) - s.min(0)) * (t.max(0) - t.min(0))).min()
+    assert area <= brute + 1e-9 and area == pytest.approx(brute, rel=1e-3)
+    if n == 6:
+        assert area == pytest.approx(2 * np.sqrt(3), rel=1e-12)
+
+
+def test_separating_pads_a_small_hull_by_repeating_its_vertices():
+    from tubeherd.avoidance.separating import _pad
+
+    tri = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]])
+    np.testing.assert_array_equal(_pad(tri), tri[[0, 1, 2, 0]])
+    np.testing.assert_array_equal(_pad(SQUARE), SQUARE)
+
+
+def test_separating_feedback_and_values_of_used_and_unused_slots():
+    """Each near obstacle gives its padded hull and the max-margin plane normalised, a^T p
+    + b being the distance beyond H_- (0 at the obstacle, the margin at the points),
+    nearest first; unused slots hold a far square beyond an inactive plane."""
+    from tubeherd.avoidance import make_avoidance
+
+    m = make_avoidance("separating", slots=3, n_points=3, d_min=0.05, obstacle_range=1.0)
+    pts = np.array([[0.0, 0.0], [0.2, 0.0], [0.1, 0.1]])
+    near = SQUARE * 0.1 + [0.5, 0.0]  # 0.3 m from the points
+    nearer = SQUARE * 0.1 + [0.0, -0.3]  # 0.2 m
+    fb = m.feedback(pts, [near, nearer])
+    assert len(fb) == 2
+    for (vertices, plane), obstacle, gap in zip(fb, (nearer, near), (0.2, 0.3), strict=True):
+        a, b = plane[:2], plane[2]
+        assert np.linalg.norm(a) == pytest.approx(1.0, rel=1e-9)
+        assert (vertices @ a + b).max() == pytest.approx(0.0, abs=1e-9)
+        assert (pts @ a + b).min() == pytest.approx(gap, rel=1e-6)
+        np.testing.assert_array_equal(vertices, obstacle)
+    v = m.values(fb)
+    np.testing.assert_array_equal(v["vertices0"], fb[0][0].reshape(-1))
+    np.testing.assert_array_equal(v["plane1"], fb[1][1])
+    assert [v[f"active{k}"][0] for k in range(3)] == [1.0, 1.0, 0.0]
+    far, plane = v["vertices2"].reshape(-1, 2), v["plane2"]
+    assert (far @ plane[:2] + plane[2]).max() <= 0.0  # the far square beyond its plane
+    arena = np.array([[x, y] for x in (-5.0, 5.0) for y in (-5.0, 5.0)])
+    assert (arena @ plane[:2] + plane[2]).min() >= 1.0  # every arena point far from it
+    assert plane[:2] @ plane[:2] <= 1.0
+    np.testing.assert_array_equal(m.initial(fb), np.concatenate([v[f"plane{k}"] for k in range(3)]))

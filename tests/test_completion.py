@@ -96,3 +96,126 @@ def test_the_paper_test_alone_misses_the_largest_objects_equilibrium(base):
     s = run_mission(parse_scenario(scene), until="envelop").summary
     assert s["outcome"] == "timeout"
     assert s["envelop"]["final_distance_m"] > 0.003
+
+
+# ------------------------------------------- the tests' rules, on crafted observations
+
+
+def _loop_obs(chi, q, p_t, t=0.0, r_t=0.02):
+    """An observation of robots at ``chi``, markers ``q`` and a square object of
+    half-diagonal ``r_t`` centred at ``p_t`` (its enclosing circle is centred there)."""
+    a = r_t / np.sqrt(2)
+    square = np.asarray(p_t, float) + np.array([[-a, -a], [a, -a], [a, a], [-a, a]])
+    chi = np.asarray(chi, float)
+    robots = np.column_stack([chi, np.zeros(2)])
+    arena = Rect(-2.0, -2.0, 2.0, 2.0)
+    return Observation(
+        t, robots, np.asarray(q, float), (square,), (), Rect(1.5, 1.5, 1.9, 1.9), arena
+    )
+
+
+def test_enclosed_measures_depth_to_the_open_side_segment_inclusively():
+    """The depth behind the open side is the distance to the segment chi_1 chi_2 (not to
+    its line), and a depth of exactly r_t / 2 counts."""
+    chi = [[0.0, 0.0], [1.0, 0.0]]
+    q = [[0.0, -1.0], [0.5, -1.0], [1.0, -1.0]]  # a box loop below the chord
+    # exactly r_t / 2 = 0.25 behind the middle of the open side: held
+    assert enclosed(_loop_obs(chi, q, [0.5, -0.25], r_t=0.5))
+    # the loop widens past chi_2: the point at x = 1.3 lies 0.2 below the chord's line
+    # but 0.36 from the segment's end chi_2
+    wide = [[0.0, -1.0], [1.6, -1.0], [1.6, -0.1]]
+    assert enclosed(_loop_obs(chi, wide, [1.3, -0.2], r_t=0.6))
+    assert not enclosed(_loop_obs(chi, wide, [1.3, -0.2], r_t=0.8))
+    # and past chi_1, on the other side
+    wide1 = [[-0.6, -0.1], [-0.6, -1.0], [1.0, -1.0]]
+    assert enclosed(_loop_obs(chi, wide1, [-0.3, -0.2], r_t=0.6))
+    # the loop runs chi_1, q, chi_2: with chi_1 taken for chi_2 the point is outside
+    assert enclosed(_loop_obs(chi, q, [0.1, -0.5], r_t=0.1))
+
+
+def test_object_in_loop_is_within_r_t_of_the_loops_hull_inclusively():
+    from tubeherd.control.stages.transport import object_in_loop
+
+    chi = [[0.0, 0.0], [1.0, 0.0]]
+    q = [[0.0, -1.0], [0.5, -1.0], [1.0, -1.0]]
+    obs = _loop_obs(chi, q, [0.5, 0.5])
+    assert object_in_loop(obs, np.array([0.5, -0.5]), 0.0)  # inside
+    assert object_in_loop(obs, np.array([0.5, 0.5]), 0.5)  # exactly r_t off the hull
+    assert not object_in_loop(obs, np.array([0.5, 0.5]), 0.49)
+    assert not object_in_loop(obs, np.array([-0.5, -0.5]), 0.49)  # beyond chi_1's side
+    assert object_in_loop(obs, np.array([1.25, -0.5]), 0.25)  # r_t off chi_2's side
+    # an occluded marker is filled on the chord: the hull shrinks to the other points
+    obs.markers[1] = np.nan
+    assert object_in_loop(obs, np.array([0.5, -0.9]), 0.0)
+    obs.markers[:] = np.nan
+    assert not object_in_loop(obs, np.array([0.5, -0.5]), 0.49)
+
+
+def test_transport_regresses_after_escape_patience_periods_outside_in_a_row(base):
+    from tubeherd.control import TransportController
+
+    c = TransportController(parse_scenario(base))
+    n = c.settings.escape_patience
+    assert n >= 2
+    chi = [[0.0, 0.0], [1.0, 0.0]]
+    q = [[0.0, -1.0], [0.5, -1.0], [1.0, -1.0]]
+    inside, outside = _loop_obs(chi, q, [0.5, -0.5]), _loop_obs(chi, q, [0.5, 0.5])
+    assert [c.regress(outside) for _ in range(n - 1)] == [None] * (n - 1)
+    assert c.regress(inside) is None  # back inside: the count starts again
+    assert [c.regress(outside) for _ in range(n - 1)] == [None] * (n - 1)
+    assert c.regress(outside) == ("envelop", "the object left the tube's loop")
+    assert c.regress(outside) is None  # counted afresh after a regression
+
+
+def test_transport_is_done_with_the_whole_object_or_its_centre_in_the_receptacle(base):
+    from tubeherd.control import TransportController
+
+    c = TransportController(parse_scenario(base))
+    chi, q = [[0.0, 0.0], [1.0, 0.0]], [[0.0, -1.0], [0.5, -1.0], [1.0, -1.0]]
+    # receptacle [1.5, 1.9]^2; the object's circle r_t = 0.02
+    edge = _loop_obs(chi, q, [1.51, 1.7])  # centre in, a corner out
+    whole = _loop_obs(chi, q, [1.6, 1.7])
+    c.whole_object = True
+    assert c.done(edge) is None
+    assert c.done(whole) == "the whole object inside the receptacle"
+    c.whole_object = False
+    assert c.done(edge) == "p_t inside the receptacle"
+    assert c.done(_loop_obs(chi, q, [1.49, 1.7])) is None
+
+
+def test_enveloping_done_thresholds_and_the_settling_window(base):
+    """The paper's thresholds count at equality; the loop test needs the robots to have
+    moved less than settle_motion over the last settle_time (the window inclusive)."""
+    from tubeherd.control import EnvelopingController
+
+    base["controller"] = {"envelop": {"settle_time": 1.0, "settle_motion": 0.01}}
+    c = EnvelopingController(parse_scenario(base))
+    s = c.settings
+    chi = np.array([[0.0, 0.0], [1.0, 0.0]])
+    q = [[0.0, -1.0], [0.5, -1.0], [1.0, -1.0]]
+    held = [0.5, -0.5]
+    c.errors = lambda obs: (s.done_distance, s.done_theta)
+    assert c.done(_loop_obs(chi, q, held)) == PAPER
+    c.reset()
+    c.errors = lambda obs: (1.0, s.done_theta)  # far by (3): only the loop test can pass
+    far = chi + [[0.0, 0.5], [0.0, 0.5]]
+    assert c.done(_loop_obs(far, q, held, t=0.0)) is None
+    for t in (0.25, 0.5, 0.75, 1.0):
+        assert c.done(_loop_obs(chi, q, held, t=t)) is None, t  # the t = 0 pose is in the window
+    assert c.done(_loop_obs(chi, q, held, t=1.25)) == LOOP  # settled since t = 0.25
+    # a robot moving settle_motion in the window is not settled; less is
+    c.reset()
+    for t in (0.0, 0.5):
+        c.done(_loop_obs(chi, q, held, t=t))
+    moved = chi + [[0.01, 0.0], [0.0, 0.0]]
+    assert c.done(_loop_obs(moved, q, held, t=1.0)) is None
+    c.reset()
+    for t in (0.0, 0.5):
+        c.done(_loop_obs(chi, q, held, t=t))
+    assert c.done(_loop_obs(chi + [[0.009, 0.0], [0.0, 0.0]], q, held, t=1.0)) == LOOP
+    # theta at its threshold counts, above it not
+    c.reset()
+    c.errors = lambda obs: (1.0, s.done_theta * 1.001)
+    for t in (0.0, 0.5, 1.0):
+        last = c.done(_loop_obs(chi, q, held, t=t))
+    assert last is None

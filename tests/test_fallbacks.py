@@ -265,3 +265,22 @@ def test_poses_older_than_the_stale_limit_stop_the_robots_at_the_limit_not(ctrl)
     np.testing.assert_array_equal(np.asarray(u), np.zeros(4))
     assert ctrl.last.fallback == "stale" and ctrl.stats.stale_stops == 1
     assert len(script.calls) == 1 and ctrl._plan is None
+    last = ctrl.last
+    assert last.solved is False and last.attempts == () and last.result is None
+    np.testing.assert_array_equal(last.command, np.zeros(4))
+    assert last.excitation == ctrl.estimator.excitation
+    ctrl.step(replace(_obs(ctrl), age={"robots": 2.0 * limit}))
+    assert ctrl.stats.stale_stops == 2
+    # fresh poses again: a solve at once, its one call the period's only attempt
+    u = ctrl.step(_obs(ctrl))
+    assert len(script.calls) == 2 and len(ctrl.last.attempts) == 1
+    np.testing.assert_allclose(np.asarray(u), [0.100, 0.0, 0.100, 0.0])
+
+
+def test_the_enveloping_retry_keeps_the_wall_term_only_in_the_approach(ctrl):
+    s = ctrl.settings
+    assert s.alpha_w not in (0.0, 1.0)
+    ctrl.phase = "approach"
+    assert ctrl._retry_weights()["alpha_w"] == s.alpha_w
+    ctrl.phase = "envelop"
+    assert ctrl._retry_weights()["alpha_w"] == 0.0

@@ -5,8 +5,8 @@ group, and the diff of every survivor.
 
 Writes ``out/mutation/report.md``. Exit status 1 when a mutant of the fallback chain or
 the supervisor survives, or fewer than 80 % of the avoidance or completion mutants are
-killed (the floors of issue 18). mutmut keeps its results in ``mutants/``: a second run
-re-tests only the functions that changed.
+killed (the floors of issue 18). Each run starts afresh (mutmut's state is ``mutants/``,
+removed first).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import argparse
 import fnmatch
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -82,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     patterns = [p for pats, _ in GROUPS.values() for p in pats]
     t0 = time.monotonic()
     if not args.report_only:
+        shutil.rmtree("mutants", ignore_errors=True)
         env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1"}
         cmd = [str(mutmut), "run", "--max-children", str(args.jobs), *patterns]
         subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)

@@ -281,7 +281,7 @@ class MPCController:
         """Stop the robots (their poses are stale): the plan is dropped and the
         estimator's last sample forgotten, so that nothing is learnt across the gap."""
         self.stats.stale_stops += 1
-        self._plan, self._plan_index = None, 0
+        self._plan, self._plan_index = None, 0  # pragma: no mutate (no plan: no index)
         self._prev, self._prev_points = None, None
         self._attempts = []
         self.last = StepRecord(
@@ -347,7 +347,7 @@ class MPCController:
             return np.zeros(4)
         u = self._plan.inputs[self._plan_index]
         self._plan_index += 1
-        return np.array(u, dtype=float)
+        return np.array(u, dtype=float)  # pragma: no mutate (the plan's inputs are floats)
 
     def _record(
         self, solved: bool, res: MPCResult | None, fallback: str, predicted: str, **fields: Any
