@@ -141,3 +141,46 @@ def test_points_in_a_non_convex_polygon():
     square = np.array([[0, 0], [2, 0], [2, 2], [0, 2]], float)
     inside = (p >= 0).all(axis=1) & (p <= 2).all(axis=1)
     assert (points_in_polygon(p, square) == inside).all()
+
+
+def test_the_approach_slides_along_its_direction_when_the_default_point_has_no_room(base):
+    """A ring of eight boxes 0.24 m around the object leaves no approach point at r_t +
+    approach_distance with room for the footprint; the relaxed search slides the point
+    along its direction until one has room and a route."""
+    from tubeherd.control import EnvelopingController
+    from tubeherd.control.mpc.controller import object_circle
+    from tubeherd.core import Observation
+    from tubeherd.model.kinematics import arc_tube_markers, virtual_center
+    from tubeherd.scenario import parse_scenario
+
+    base["arena"] = {"width": 2.0, "height": 1.4}
+    base["objects"][0]["pose"] = [1.0, 0.7, 0.0]
+    base["robots"]["initial"] = [[1.7, 0.3, 1.5708], [1.5, 0.3, 1.5708]]
+    sc = parse_scenario(base)
+    c = EnvelopingController(sc)
+    g = c.guidance
+    p0 = np.array([1.0, 0.7])
+    a = np.radians(22.5 + 45.0 * np.arange(8))
+    ring = [
+        p0
+        + 0.24 * np.array([np.cos(t), np.sin(t)])
+        + 0.05 * np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]])
+        for t in a
+    ]
+    robots = np.array(sc.robots.initial, dtype=float)
+    q = arc_tube_markers(robots[0, :2], robots[1, :2], sc.tube.length, sc.tube.markers, side=1)
+    obj = np.array(sc.objects[0].vertices) + p0
+    obs = Observation(0.0, robots, q, (obj,), tuple(ring), sc.receptacle.rect, sc.arena.rect)
+    p_t, r_t = object_circle(obs)
+    p_v = virtual_center(obs.chi, q)
+    c.SLIDE = (1.0,)
+    assert c._choose_approach(obs, p_v, p_t, r_t) is None  # the paper's distance only
+    c.SLIDE = type(c).SLIDE
+    u, A = c._choose_approach(obs, p_v, p_t, r_t)
+    k = (np.linalg.norm(A - p_t) - r_t) / g.approach_distance
+    assert any(np.isclose(k, s, atol=1e-9) for s in c.SLIDE[1:]), k
+    np.testing.assert_allclose(A, p_t - u * (r_t + k * g.approach_distance), atol=1e-12)
+    # the point has room, clear of the boxes, and the route ends at it
+    gap = min(np.linalg.norm(box - A, axis=1).min() for box in ring)
+    assert gap >= g.footprint_envelop - 0.02 - 0.05 * np.sqrt(2)
+    assert np.linalg.norm(c.guide.route.points[-1] - A) <= g.resolution * 1.5

@@ -393,24 +393,48 @@ class EnvelopingController(MPCController):
 
     # -------------------------------------------------------------- the approach
 
+    #: The approach relaxed when no direction has room: the approach point slid along
+    #: its direction (as multiples of ``approach_distance``, nearest first), then the
+    #: route's footprint 2 cm smaller (never below ``Guide.min_footprint``).
+    SLIDE = (1.0, 0.8, 1.25, 0.65, 1.5, 1.75)
+
     def _choose_approach(
         self, obs: Observation, p_v: np.ndarray, p_t: np.ndarray, r_t: float
     ) -> tuple[np.ndarray, np.ndarray] | None:
-        """The approach direction u and point A of least cost (see the class docstring)."""
-        g, r_e = self.guidance, self.scenario.robots.radius
+        """The approach direction u and point A of least cost (see the class docstring);
+        when none has room as configured, the first of the relaxations of ``SLIDE`` and of
+        the footprint that gives one."""
+        g = self.guidance
         arena = inner_arena(self.scenario)
         scene = self.guide.clearance_map(arena, obs.obstacles)
         blocked = self.guide.clearance_map(
             arena, (*obs.obstacles, disc_polygon(p_t, r_t + g.approach_margin))
         )
-        tree = blocked.tree(p_v, g.footprint_envelop, within=0.3)
-        if tree is None:
-            return None
-        cost_map, route_to = tree
+        to_goal = self._transport_direction(scene, p_t, obs.receptacle.center)
+        levels = [(g.footprint_envelop, self.SLIDE[:1]), (g.footprint_envelop, self.SLIDE[1:])]
+        if g.footprint_envelop - 0.02 >= self.guide.min_footprint - 1e-9:
+            levels.append((g.footprint_envelop - 0.02, self.SLIDE))
+        for footprint, slide in levels:
+            tree = blocked.tree(p_v, footprint, within=0.3)
+            if tree is None:
+                continue
+            best = self._best_approach(
+                obs, scene, blocked, tree[0], p_t, r_t, footprint, slide, to_goal
+            )
+            if best is not None:
+                u, A = best
+                self.guide.route = tree[1](A)
+                self.guide.goal = A
+                return u, A
+        return None
+
+    def _best_approach(self, obs, scene, blocked, cost_map, p_t, r_t, footprint, slide, to_goal):  # noqa: ANN001
+        """The direction of least cost among those with room at one level of the search;
+        per direction, the first approach point of ``slide`` with room."""
+        g, r_e = self.guidance, self.scenario.robots.radius
         chi = obs.chi
         r2 = R_R @ (chi[0] - chi[1])
         r2 = r2 / max(np.linalg.norm(r2), 1e-9)
-        to_goal = self._transport_direction(scene, p_t, obs.receptacle.center)
         # the robots pass the object on either side, as close as (7e) and the object allow
         d_lo = tightened(self.scenario.controller).robot_distance[0]
         half = max(0.5 * d_lo, r_t + r_e + 0.01)
@@ -420,15 +444,16 @@ class EnvelopingController(MPCController):
             u = np.array([np.cos(phi), np.sin(phi)])
             if any(u @ b > np.cos(np.pi / g.directions) for b in self._bad):
                 continue
-            A = p_t - u * (r_t + g.approach_distance)
-            if blocked.clearance_at(A) < g.footprint_envelop - 0.02:
-                continue
             n = np.array([-u[1], u[0]])
             robots_there = [p_t + 0.02 * u + side * half * n for side in (1.0, -1.0)]
             if min(scene.clearance_at(c) for c in robots_there) < r_e + 0.005:
                 continue  # no room for the robots on either side of the object
-            c = cost_map[blocked.cell(A)]
-            if not np.isfinite(c):
+            for k in slide:
+                A = p_t - u * (r_t + k * g.approach_distance)
+                c = cost_map[blocked.cell(A)]
+                if blocked.clearance_at(A) >= footprint - 0.02 and np.isfinite(c):
+                    break
+            else:
                 continue
             turn = float(np.arccos(np.clip(r2 @ u, -1, 1)))
             away = float(np.arccos(np.clip(to_goal @ u, -1, 1)))
@@ -437,12 +462,7 @@ class EnvelopingController(MPCController):
                 cost -= 0.15  # keep the approach chosen unless another is clearly better
             if best is None or cost < best[0]:
                 best = (cost, u, A)
-        if best is None:
-            return None
-        _, u, A = best
-        self.guide.route = route_to(A)
-        self.guide.goal = A
-        return u, A
+        return None if best is None else best[1:]
 
     def _transport_direction(self, scene, p_t: np.ndarray, T_z: np.ndarray) -> np.ndarray:  # noqa: ANN001
         """The direction the transport will first take: along its route from the object,
