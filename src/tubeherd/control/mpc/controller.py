@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import weakref
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -38,15 +38,18 @@ from tubeherd.control.mpc.transcription import MPCResult
 from tubeherd.core import Command, Observation, Rect
 from tubeherd.model.estimation import JacobianEstimator, make_estimator
 from tubeherd.model.geometry import minimum_enclosing_circle
+from tubeherd.model.kinematics import R_R
 from tubeherd.scenario.schema import ControllerSettings, Scenario
 
 __all__ = [
     "FEASIBLE",
+    "Labels",
     "MPCController",
     "SolveRecord",
     "SolverStats",
     "StepRecord",
     "fill_markers",
+    "folded",
     "inner_arena",
     "object_circle",
     "tightened",
@@ -209,6 +212,54 @@ def fill_markers(q: np.ndarray, chi: np.ndarray, fallback: np.ndarray | None) ->
     return q
 
 
+@dataclass
+class Labels:
+    """Which of the two robots the stage controllers call robot 1, shared by a mission's
+    stages. The system's open side is R_r (chi_1 - chi_2) (section II), the side away
+    from the tube: when the tube has folded onto it, swapping the robots' labels (and
+    the markers' order) turns the open side back away from the tube."""
+
+    swapped: bool = False
+
+    def view(self, obs: Observation) -> Observation:
+        """The observation as the controllers see it."""
+        if not self.swapped:
+            return obs
+        m = len(obs.markers)
+        age = dict(obs.age)
+        for a, b in (
+            ("robot_1", "robot_2"),
+            *((f"marker_{j + 1}", f"marker_{m - j}") for j in range(m // 2)),
+        ):
+            if a in age or b in age:
+                age[a], age[b] = obs.age.get(b, 0.0), obs.age.get(a, 0.0)
+        return replace(
+            obs, robots=obs.robots[::-1].copy(), markers=obs.markers[::-1].copy(), age=age
+        )
+
+    def inputs(self, u: np.ndarray) -> np.ndarray:
+        """Inputs [v1, w1, v2, w2] (rows of them) from the controllers' labels to the
+        robots' own, or back."""
+        u = np.asarray(u, dtype=float)
+        return u[..., [2, 3, 0, 1]] if self.swapped else u
+
+    def markers(self, q: np.ndarray | None) -> np.ndarray | None:
+        """Markers (m, 2) from the controllers' order to the observation's, or back."""
+        return q[::-1].copy() if self.swapped and q is not None else q
+
+
+def folded(obs: Observation, tolerance: float) -> bool:
+    """Whether the tube has folded onto the open side: its middle marker q_M lies more
+    than ``tolerance`` on the side R_r (chi_1 - chi_2) of the robots' chord."""
+    chi, q = obs.chi, obs.markers
+    q_M = q[(len(q) - 1) // 2]
+    n = R_R @ (chi[0] - chi[1])
+    length = float(np.linalg.norm(n))
+    if not np.all(np.isfinite(q_M)) or length < 1e-9:
+        return False
+    return bool((q_M - chi.mean(axis=0)) @ n / length > tolerance)
+
+
 def _usable(res: MPCResult) -> bool:
     """A non-converged result whose iterate is feasible and finite."""
     return bool(
@@ -244,6 +295,7 @@ class MPCController:
         self._prev: Observation | None = None
         self._prev_points: np.ndarray | None = None
         self._attempts: list[SolveRecord] = []
+        self.labels = Labels()
 
     def summary(self) -> dict[str, Any]:
         """The stage's own figures for the run's summary (none by default)."""
@@ -355,14 +407,15 @@ class MPCController:
         """The command of this period, kept with the period's :class:`StepRecord` in
         ``last``; ``predicted`` names the plan's quantity predicted for the next
         observation ("markers" or "p_t")."""
-        u = self._next_input(res, fallback)
+        u = self.labels.inputs(self._next_input(res, fallback))
+        ahead = self._plan_ahead(predicted)
         self.last = StepRecord(
             command=u,
             solved=solved,
             result=res,
             attempts=tuple(self._attempts),
             fallback=fallback,
-            predicted=self._plan_ahead(predicted),
+            predicted=self.labels.markers(ahead) if predicted == "markers" else ahead,
             excitation=self.estimator.excitation,
             **fields,
         )
@@ -377,7 +430,8 @@ class MPCController:
         if self._plan is None:
             return np.zeros((0, 4))
         end = min(len(self._plan.inputs), 2 * self.N_s)
-        return np.array(self._plan.inputs[self._plan_index : end], dtype=float).reshape(-1, 4)
+        u = np.array(self._plan.inputs[self._plan_index : end], dtype=float).reshape(-1, 4)
+        return self.labels.inputs(u)
 
     def _plan_ahead(self, name: str) -> np.ndarray | None:
         """The current plan's prediction (``markers`` or ``p_t``) for the next period."""

@@ -18,6 +18,7 @@ from tubeherd.control.mpc import terms
 from tubeherd.control.mpc.controller import (
     MPCController,
     fill_markers,
+    folded,
     inner_arena,
     object_circle,
     tightened,
@@ -38,7 +39,10 @@ from tubeherd.model.kinematics import R_R, relative_orientation, virtual_center
 from tubeherd.planning.guidance import Guide, Progress, disc_polygon
 from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
 
-__all__ = ["EnvelopingController", "EnvelopingProblem"]
+__all__ = ["FOLD", "EnvelopingController", "EnvelopingProblem"]
+
+#: The tube has folded onto the open side when its middle marker lies this far on it, m.
+FOLD = 0.02
 
 
 class EnvelopingProblem(ShootingProblem):
@@ -357,6 +361,7 @@ class EnvelopingController(MPCController):
         paper's test), or (``done_in_loop``) the whole object inside the loop
         (:func:`enclosed`), theta within its threshold and the robots settled: an
         equilibrium of (9) and (15) can hold p_v more than ``done_distance`` from p_t."""
+        obs = self.labels.view(obs)
         distance, theta = self._errors = self.errors(obs)
         s = self.settings
         self._poses.append((obs.t, obs.chi.copy()))
@@ -523,6 +528,20 @@ class EnvelopingController(MPCController):
     def step(self, obs: Observation) -> Command:
         """The command for the next control period."""
         s, m = self.settings, self.m
+        relabelled = ""
+        if (
+            self.guidance.enabled
+            and self.phase == "approach"
+            and folded(self.labels.view(obs), FOLD)
+        ):
+            # the tube lies on the open side: swap the robots' labels, and start the
+            # approach again from what the controller learnt under the old ones
+            self.labels.swapped = not self.labels.swapped
+            MPCController.reset(self)
+            self._approach, self._u, self._planned_at = None, None, -np.inf
+            self.progress.reset()
+            relabelled = "the tube folded onto the open side: robots relabelled"
+        obs = self.labels.view(obs)
         predicted = self._plan_ahead("markers")
         q = fill_markers(obs.markers, obs.chi, predicted)
         stale = self._stale(obs)
@@ -545,6 +564,7 @@ class EnvelopingController(MPCController):
                 phase=self.phase,
             )
         target, margin, note = self._target(obs, p_v, p_t, r_t, theta)
+        note = "; ".join(x for x in (relabelled, note) if x)
         steer = distance < s.d_a or (self.phase == "approach" and self.guidance.enabled)
         res, fallback = None, ""
         a_theta = self.last.alpha_theta if self.last else 0.0

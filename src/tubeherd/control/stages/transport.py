@@ -399,6 +399,7 @@ class TransportController(MPCController):
         return {"alpha_u": s.alpha_u, "alpha_d": 0.0, "alpha_o": s.alpha_o, "alpha_w": s.alpha_w}
 
     def step(self, obs: Observation) -> Command:
+        obs = self.labels.view(obs)
         p_t, r_t = object_circle(obs)
         stale = self._stale(obs)
         if not stale:
