@@ -112,6 +112,16 @@ def test_seeded_resets_give_identical_episodes(env):
     assert not np.array_equal(a[0]["robots"], c[0]["robots"])  # the seed is the start jitter
 
 
+def test_a_reset_gives_the_robots_their_own_labels_again(env):
+    """A tube folded in one episode swapped the robots' labels; the next starts unswapped."""
+    env.reset(seed=0)
+    ctrls = env.unwrapped._ctrls
+    ctrls[0].labels.swapped = True
+    env.reset(seed=0)
+    assert [c.labels.swapped for c in env.unwrapped._ctrls] == [False, False]
+    assert env.unwrapped._ctrls[0].labels is env.unwrapped._ctrls[1].labels
+
+
 def test_the_mpc_policy_scores_what_tubeherd_run_did(env, tmp_path):
     code, steps, summary, logged = _run(tmp_path, "demo", "--seed", "1")
     assert code == 0 and summary["outcome"] == "delivered"

@@ -26,6 +26,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from tubeherd.control.mpc.controller import Labels
 from tubeherd.control.stages import default_stages
 from tubeherd.core import (
     Command,
@@ -206,6 +207,8 @@ class TubeHerdEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         controllers = self._stage_controllers(sc)
         for c in controllers:
             c.reset()
+            if isinstance(getattr(c, "labels", None), Labels):
+                c.labels.swapped = False  # a new episode: each robot under its own name
         self._ctrls = controllers
         self._by_name = {str(c.name): c for c in controllers}
         self._sup = Supervisor([c.name for c in controllers])
