@@ -4,16 +4,18 @@ controller swapping once and solving on the relabelled state."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from tubeherd.control import EnvelopingController, MPCResult
+from tests.test_fallbacks import N, _result
+from tubeherd.control import EnvelopingController
 from tubeherd.control.mpc.controller import Labels, folded
 from tubeherd.control.stages import default_stages
 from tubeherd.control.stages.envelop import FOLD
 from tubeherd.core import Observation, Rect
 from tubeherd.scenario import parse_scenario
 
-N = 30
 ROBOTS = np.array([[0.80, 0.20, np.pi / 2], [0.60, 0.20, np.pi / 2]])  # open side +y
 BACK = np.array([[0.75, 0.17], [0.70, 0.16], [0.65, 0.17]])  # the tube behind (-y)
 
@@ -71,20 +73,7 @@ class FakeSolve:
         self.robots.append(np.array(robots))
         inputs = np.tile([0.01, 0.0, 0.02, 0.0], (N, 1))
         markers = np.tile(np.arange(3.0)[:, None] * [1.0, 0.0], (N + 1, 1, 1))
-        return MPCResult(
-            inputs=inputs,
-            robots=np.zeros((N + 1, 2, 3)),
-            markers=markers,
-            p_t=None,
-            states=np.zeros((N + 1, 12)),
-            costs={},
-            success=True,
-            status="ok",
-            iterations=5,
-            solve_time=0.01,
-            objective=1.0,
-            constraint_violation=0.0,
-        )
+        return replace(_result(0, True), inputs=inputs, markers=markers)
 
 
 def test_a_folded_tube_in_the_approach_swaps_the_labels_once(base):
