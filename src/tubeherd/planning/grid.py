@@ -19,7 +19,7 @@ from scipy.sparse import csgraph
 
 from tubeherd.core import Rect
 
-__all__ = ["ClearanceMap", "Route"]
+__all__ = ["ClearanceMap", "Route", "clearance"]
 
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
@@ -38,6 +38,23 @@ def _distance_to_convex(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     area = np.sum(a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1])
     inside = np.all(cross >= 0, axis=1) if area > 0 else np.all(cross <= 0, axis=1)
     return np.where(inside, 0.0, d)
+
+
+def clearance(points: np.ndarray, arena: Rect, obstacles: Sequence[np.ndarray]) -> np.ndarray:
+    """The exact distance of each point (n, 2) to the nearest wall of ``arena`` or
+    obstacle piece (0 inside a piece)."""
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    clear = np.minimum.reduce(
+        [
+            pts[:, 0] - arena.xmin,
+            arena.xmax - pts[:, 0],
+            pts[:, 1] - arena.ymin,
+            arena.ymax - pts[:, 1],
+        ]
+    )
+    for piece in obstacles:
+        clear = np.minimum(clear, _distance_to_convex(pts, np.asarray(piece, dtype=float)))
+    return clear
 
 
 @dataclass(frozen=True)
@@ -74,17 +91,7 @@ class ClearanceMap:
         self.xs, self.ys = xs, ys
         X, Y = np.meshgrid(xs, ys, indexing="ij")
         pts = np.column_stack([X.ravel(), Y.ravel()])
-        walls = np.minimum.reduce(
-            [
-                pts[:, 0] - arena.xmin,
-                arena.xmax - pts[:, 0],
-                pts[:, 1] - arena.ymin,
-                arena.ymax - pts[:, 1],
-            ]
-        )
-        clear = walls
-        for piece in obstacles:
-            clear = np.minimum(clear, _distance_to_convex(pts, np.asarray(piece, dtype=float)))
+        clear = clearance(pts, arena, obstacles)
         self.clearance = clear.reshape(self.nx, self.ny)
 
     # ------------------------------------------------------------------ cells

@@ -539,6 +539,15 @@ class GuidanceSettings(_Model):
         "the point of most room within escape_reach, s",
     )
     escape_reach: PositiveFloat = Field(0.4, description="see escape_time, m")
+    draw_reach: NonNegFloat = Field(
+        0.09,
+        description="an object within this of a wall or obstacle is drawn off it when no "
+        "approach has room for it, or when the enveloping closed on it with the open side to "
+        "the wall: the robots close on it beyond its point nearest the wall and back away "
+        "(0: never), m",
+    )
+    draw_distance: PositiveFloat = Field(0.2, description="how far the object is drawn, m")
+    draw_speed: PositiveFloat = Field(0.04, description="the robots' speed while drawing, m/s")
 
 
 class EstimatorSettings(_Model):

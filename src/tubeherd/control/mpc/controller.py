@@ -333,20 +333,26 @@ class MPCController:
         """Stop the robots (their poses are stale): the plan is dropped and the
         estimator's last sample forgotten, so that nothing is learnt across the gap."""
         self.stats.stale_stops += 1
-        self._plan, self._plan_index = None, 0  # pragma: no mutate (no plan: no index)
         self._prev, self._prev_points = None, None
         self._attempts = []
+        return self._scripted(np.zeros(4), "stale", **fields)
+
+    def _scripted(self, u: np.ndarray, fallback: str = "", **fields: Any) -> Command:
+        """A command ``u`` (in the labels' order) that no solve planned: a stop, or a
+        recovery manoeuvre's. The plan is dropped, so the next solve starts afresh."""
+        self._plan, self._plan_index = None, 0  # pragma: no mutate (no plan: no index)
+        u = self.labels.inputs(np.asarray(u, dtype=float))
         self.last = StepRecord(
-            command=np.zeros(4),
+            command=u,
             solved=False,
             result=None,
             attempts=(),
-            fallback="stale",
+            fallback=fallback,
             predicted=None,
             excitation=self.estimator.excitation,
             **fields,
         )
-        return Command.stop()
+        return Command(u)
 
     def _solve_with_fallbacks(
         self, solve: Callable[[dict[str, float] | None], MPCResult]

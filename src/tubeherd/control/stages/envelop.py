@@ -12,6 +12,7 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from tubeherd.avoidance import avoidance_residuals, make_avoidance
 from tubeherd.control.mpc import terms
@@ -32,10 +33,12 @@ from tubeherd.control.mpc.transcription import (
     StateLayout,
     robots_state,
 )
+from tubeherd.control.stages.draw import Drawer, DrawPlan, plan_draw
 from tubeherd.core import Command, Observation, Rect, Stage
 from tubeherd.model.estimation import marker_prior
 from tubeherd.model.geometry import points_in_polygon
 from tubeherd.model.kinematics import R_R, relative_orientation, virtual_center
+from tubeherd.planning.grid import clearance
 from tubeherd.planning.guidance import Guide, Progress, disc_polygon
 from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
 
@@ -308,7 +311,15 @@ class EnvelopingController(MPCController):
     object. ``envelop``: the paper's MPC, p_v drawn to p_t. No progress for
     ``deadlock_time`` in either phase is a dead-lock: the approach direction is marked
     bad and another is chosen. With guidance off, the paper's MPC from the start.
+
+    An object that no approach has room for, within ``draw_reach`` of a wall or an
+    obstacle, is first drawn off it (:mod:`tubeherd.control.stages.draw`): an approach
+    from the side away from the wall, the paper's MPC until the robots are level with
+    p_t, then the manoeuvre (phase ``draw``), then a new approach.
     """
+
+    #: Draws tried per entry into the stage, at most.
+    DRAWS = 2
 
     name = Stage.ENVELOP
     outcome = "enveloped"
@@ -334,6 +345,7 @@ class EnvelopingController(MPCController):
         self.guide = Guide(g.footprint_envelop, g.resolution, g.lookahead)
         self.progress = Progress(g.deadlock_time, g.deadlock_progress)
         self.deadlocks: list[dict[str, Any]] = []
+        self.draws: list[dict[str, Any]] = []
         self._reset_phase()
 
     def _reset_phase(self) -> None:
@@ -344,6 +356,10 @@ class EnvelopingController(MPCController):
         self._planned_at = -np.inf
         self.progress.reset()
         self._poses: list[tuple[float, np.ndarray]] = []  # (t, chi): the settling test
+        self._draw_d: np.ndarray | None = None  # a draw pending: the way to draw
+        self._draw_since = 0.0
+        self._drawer: Drawer | None = None
+        self._draw_tries = 0
 
     def reset(self) -> None:
         super().reset()
@@ -360,21 +376,35 @@ class EnvelopingController(MPCController):
         """Enveloping is complete: ||p_v - p_t|| and theta within their thresholds (the
         paper's test), or (``done_in_loop``) the whole object inside the loop
         (:func:`enclosed`), theta within its threshold and the robots settled: an
-        equilibrium of (9) and (15) can hold p_v more than ``done_distance`` from p_t."""
+        equilibrium of (9) and (15) can hold p_v more than ``done_distance`` from p_t.
+        Not while a draw is pending or running; and an enveloping complete with the
+        open side facing a wall within ``draw_reach`` starts a draw instead (the
+        transport could only drag the object along the wall)."""
         obs = self.labels.view(obs)
         distance, theta = self._errors = self.errors(obs)
+        if self._draw_d is not None or self._drawer is not None:
+            return None
         s = self.settings
         self._poses.append((obs.t, obs.chi.copy()))
         while len(self._poses) >= 2 and self._poses[1][0] <= obs.t - s.settle_time + 1e-9:
             self._poses.pop(0)  # keep the newest pose at least settle_time old
+        reason = None
         if distance <= s.done_distance and theta <= s.done_theta:
-            return "||p_v - p_t|| and theta within their thresholds"
-        if not s.done_in_loop or obs.t - self._poses[0][0] < s.settle_time - 1e-9:
-            return None
-        moved = max(float(np.linalg.norm(c - obs.chi, axis=1).max()) for _, c in self._poses)
-        if moved < s.settle_motion and theta <= s.done_theta and enclosed(obs):
-            return "the object inside the loop, theta within its threshold, the robots settled"
-        return None
+            reason = "||p_v - p_t|| and theta within their thresholds"
+        elif s.done_in_loop and obs.t - self._poses[0][0] >= s.settle_time - 1e-9:
+            moved = max(float(np.linalg.norm(c - obs.chi, axis=1).max()) for _, c in self._poses)
+            if moved < s.settle_motion and theta <= s.done_theta and enclosed(obs):
+                reason = (
+                    "the object inside the loop, theta within its threshold, the robots settled"
+                )
+        if reason is not None and self.guidance.enabled and self._draw_way(obs) is not None:
+            plan = self._plan_draw(obs)
+            r2 = R_R @ (obs.chi[0] - obs.chi[1])
+            if plan is not None and r2 @ plan.d < 0 and self._can_descend(obs, plan):
+                self._draw_tries += 1
+                self._start_draw(obs, plan)
+                return None
+        return reason
 
     def summary(self) -> dict[str, Any]:
         """The errors of the last completion test (the final ||p_v - p_t|| and theta) and
@@ -384,6 +414,7 @@ class EnvelopingController(MPCController):
             "final_distance_m": None if e is None else e[0],
             "final_theta_rad": None if e is None else e[1],
             "deadlocks": list(self.deadlocks),
+            "draws": list(self.draws),
         }
 
     def _retry_weights(self) -> dict[str, float]:
@@ -404,11 +435,17 @@ class EnvelopingController(MPCController):
     SLIDE = (1.0, 0.8, 1.25, 0.65, 1.5, 1.75)
 
     def _choose_approach(
-        self, obs: Observation, p_v: np.ndarray, p_t: np.ndarray, r_t: float
+        self,
+        obs: Observation,
+        p_v: np.ndarray,
+        p_t: np.ndarray,
+        r_t: float,
+        only: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """The approach direction u and point A of least cost (see the class docstring);
         when none has room as configured, the first of the relaxations of ``SLIDE`` and of
-        the footprint that gives one."""
+        the footprint that gives one. ``only``: that direction alone, with no test of
+        room for the robots beside the object (a draw's approach)."""
         g = self.guidance
         arena = inner_arena(self.scenario)
         scene = self.guide.clearance_map(arena, obs.obstacles)
@@ -424,7 +461,7 @@ class EnvelopingController(MPCController):
             if tree is None:
                 continue
             best = self._best_approach(
-                obs, scene, blocked, tree[0], p_t, r_t, footprint, slide, to_goal
+                obs, scene, blocked, tree[0], p_t, r_t, footprint, slide, to_goal, only
             )
             if best is not None:
                 u, A = best
@@ -433,7 +470,9 @@ class EnvelopingController(MPCController):
                 return u, A
         return None
 
-    def _best_approach(self, obs, scene, blocked, cost_map, p_t, r_t, footprint, slide, to_goal):  # noqa: ANN001
+    def _best_approach(
+        self, obs, scene, blocked, cost_map, p_t, r_t, footprint, slide, to_goal, only
+    ):  # noqa: ANN001
         """The direction of least cost among those with room at one level of the search;
         per direction, the first approach point of ``slide`` with room."""
         g, r_e = self.guidance, self.scenario.robots.radius
@@ -444,14 +483,13 @@ class EnvelopingController(MPCController):
         d_lo = tightened(self.scenario.controller).robot_distance[0]
         half = max(0.5 * d_lo, r_t + r_e + 0.01)
         best = None
-        for j in range(g.directions):
-            phi = 2 * np.pi * j / g.directions
-            u = np.array([np.cos(phi), np.sin(phi)])
-            if any(u @ b > np.cos(np.pi / g.directions) for b in self._bad):
+        phis = 2 * np.pi * np.arange(g.directions) / g.directions
+        for u in [np.array([np.cos(a), np.sin(a)]) for a in phis] if only is None else [only]:
+            if only is None and any(u @ b > np.cos(np.pi / g.directions) for b in self._bad):
                 continue
             n = np.array([-u[1], u[0]])
             robots_there = [p_t + 0.02 * u + side * half * n for side in (1.0, -1.0)]
-            if min(scene.clearance_at(c) for c in robots_there) < r_e + 0.005:
+            if only is None and min(scene.clearance_at(c) for c in robots_there) < r_e + 0.005:
                 continue  # no room for the robots on either side of the object
             for k in slide:
                 A = p_t - u * (r_t + k * g.approach_distance)
@@ -468,6 +506,90 @@ class EnvelopingController(MPCController):
             if best is None or cost < best[0]:
                 best = (cost, u, A)
         return None if best is None else best[1:]
+
+    # -------------------------------------------------------------- the draw
+
+    def _plan_draw(self, obs: Observation) -> DrawPlan | None:
+        g, sc = self.guidance, self.scenario
+        return plan_draw(
+            obs.object_outline,
+            obs.chi,
+            sc.arena.rect,
+            obs.obstacles,
+            sc.robots.radius,
+            sc.controller.robot_distance[0],
+            g.draw_reach,
+            g.draw_distance,
+            sc.tube.length,
+        )
+
+    def _draw_way(self, obs: Observation) -> np.ndarray | None:
+        """The way d to draw the object, when a draw is allowed and one has room."""
+        if self.guidance.draw_reach <= 0 or self._draw_tries >= self.DRAWS:
+            return None
+        plan = self._plan_draw(obs)
+        return None if plan is None else plan.d
+
+    def _start_draw(self, obs: Observation, plan: DrawPlan) -> None:
+        self._draw_d = None
+        self._drawer = Drawer(plan, obs.t, self.guidance.draw_speed, self.scenario.robots.w_max)
+        self.phase = "draw"
+        self.draws.append({"t": obs.t, "d": [round(float(x), 3) for x in plan.d]})
+
+    def _can_descend(self, obs: Observation, plan: DrawPlan) -> bool:
+        """Whether the robots are beside the object (neither more than r_t + 3 cm beyond
+        p_t away from the wall, nor 6 cm further to the side than ``low``) and each one's
+        straight way to its ``low`` target keeps its rim 3 mm clear of the object (its
+        convex hull), the walls and the obstacles."""
+        p_t, r_t = object_circle(obs)
+        n = np.array([-plan.d[1], plan.d[0]])
+        if np.any((obs.chi - p_t) @ plan.d > r_t + 0.03):
+            return False
+        if np.any(np.abs((obs.chi - p_t) @ n) > np.abs((plan.low - p_t) @ n) + 0.06):
+            return False
+        hull = obs.object_outline[ConvexHull(obs.object_outline).vertices]
+        pieces = (*obs.obstacles, hull)
+        for a, b in zip(obs.chi, plan.low, strict=True):
+            way = a + np.linspace(0.0, 1.0, 40)[:, None] * (b - a)
+            if clearance(way, obs.arena, pieces).min() < self.scenario.robots.radius + 0.003:
+                return False
+        return True
+
+    def _draw_step(self, obs: Observation, **fields: Any) -> Command | None:
+        """The draw's command while one runs, else None. A pending draw (its approach
+        done, the paper's MPC enveloping toward the wall) starts when the robots are
+        level with p_t, or after half ``deadlock_time``, if :meth:`_can_descend`; it is
+        dropped after ``deadlock_time`` without."""
+        g, note = self.guidance, ""
+        if self._draw_d is not None and self.phase == "envelop":
+            p_t = fields["p_t"]
+            level = float(((obs.chi - p_t) @ self._draw_d).max())
+            waited = obs.t - self._draw_since
+            if level > 0.01 and waited < 0.5 * g.deadlock_time:
+                return None
+            plan = self._plan_draw(obs)
+            if plan is None or not self._can_descend(obs, plan):
+                if waited >= g.deadlock_time:
+                    self._draw_d = None  # no room to draw: the enveloping goes on
+                    self.progress.reset()
+                return None
+            self._start_draw(obs, plan)
+        if self._drawer is None:
+            return None
+        if obs.t == self.draws[-1]["t"]:
+            note = "beside the object: draw it off the wall"
+        u = self._drawer.command(obs.t, obs.robots)
+        if self._drawer.done:
+            failed = self._drawer.failed
+            self.draws[-1].update(t_end=obs.t, failed=failed)
+            note = f"the draw stopped at its {failed}" if failed else "drawn off"
+            self._drawer = None
+            self.phase, self._approach, self._u, self._bad = "approach", None, None, []
+            self._planned_at = -np.inf
+            self.progress.reset()
+            note += ": a new approach"
+        fields.update(alpha_theta=0.0, steer_active=False, n_obstacles=0)
+        return self._scripted(u, phase="draw", note=note, **fields)
 
     def _transport_direction(self, scene, p_t: np.ndarray, T_z: np.ndarray) -> np.ndarray:  # noqa: ANN001
         """The direction the transport will first take: along its route from the object,
@@ -496,27 +618,41 @@ class EnvelopingController(MPCController):
                 self._approach is not None and self.guide.deviation(p_v) > g.off_route
             )
             if self._approach is None or stale:
-                choice = self._choose_approach(obs, p_v, p_t, r_t)
+                only = None if self._draw_d is None else -self._draw_d
+                choice = self._choose_approach(obs, p_v, p_t, r_t, only)
                 self._planned_at = obs.t
+                if choice is None and self._draw_d is None:
+                    d = self._draw_way(obs)
+                    choice = None if d is None else self._choose_approach(obs, p_v, p_t, r_t, -d)
+                    if choice is not None:
+                        self._draw_d, self._draw_tries = d, self._draw_tries + 1
+                        note = "no approach pose has room: first draw the object off the wall"
                 if choice is None:
-                    self.phase = "envelop"  # no approach has room: the paper's MPC
+                    self.phase, self._draw_d = "envelop", None  # the paper's MPC
                     return p_t, s.object_margin, "no approach pose has room: envelop directly"
                 self._u, self._approach = choice
             A = self._approach
             if np.linalg.norm(p_v - A) <= g.approach_tolerance and theta <= g.approach_theta:
                 self.phase = "envelop"
                 self.progress.reset()
+                self._draw_since = obs.t
                 note = "at the approach point: envelop"
             else:
                 if self.progress.update(obs.t, self.guide.remaining(p_v)):
                     self.deadlocks.append({"t": obs.t, "phase": "approach"})
+                    if np.linalg.norm(p_v - A) <= g.approach_tolerance:
+                        # at A, the open side held short of approach_theta: the steer
+                        # term of the enveloping turns it from here
+                        self.phase, self._draw_since = "envelop", obs.t
+                        self.progress.reset()
+                        return p_t, s.object_margin, "dead-lock at the approach point: envelop"
                     self._bad.append(self._u)
                     self._approach = None
                     self.progress.reset()
                     return self.guide.carrot(p_v), g.approach_margin, "dead-lock: a new approach"
                 return self.guide.carrot(p_v), g.approach_margin, note
-        # enveloping: p_v to p_t
-        if self.progress.update(obs.t, float(np.linalg.norm(p_v - p_t))):
+        # enveloping: p_v to p_t (a pending draw has its own patience, see _draw_step)
+        if self._draw_d is None and self.progress.update(obs.t, float(np.linalg.norm(p_v - p_t))):
             self.deadlocks.append({"t": obs.t, "phase": "envelop"})
             self.progress.reset()
             if self._u is not None:
@@ -563,6 +699,9 @@ class EnvelopingController(MPCController):
                 n_obstacles=0,
                 phase=self.phase,
             )
+        drawn = self._draw_step(obs, p_t=p_t, r_t=r_t, distance=distance, theta=theta)
+        if drawn is not None:
+            return drawn
         target, margin, note = self._target(obs, p_v, p_t, r_t, theta)
         note = "; ".join(x for x in (relabelled, note) if x)
         steer = distance < s.d_a or (self.phase == "approach" and self.guidance.enabled)

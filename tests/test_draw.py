@@ -1,0 +1,194 @@
+"""Drawing an object off a wall: the way, the robots' targets, the unicycle law, and the
+manoeuvre in the MuJoCo world, alone and within a mission."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tubeherd.control.stages.draw import Drawer, draw_direction, drive_to, plan_draw
+from tubeherd.core import Command, Rect
+from tubeherd.model.geometry import minimum_enclosing_circle
+from tubeherd.plants import make_plant
+from tubeherd.runner import run_mission
+from tubeherd.scenario import parse_scenario
+
+ARENA = Rect(0.0, 0.0, 1.4, 0.8)
+R_E, D_MIN, REACH, LENGTH, TUBE = 0.04, 0.12, 0.09, 0.2, 0.3
+#: a pentagon of circumradius 0.04 m, a vertex on +x; its lowest point is 0.038 below p_t
+PENTAGON = np.array(
+    [[0.04, 0.0], [0.0124, 0.038], [-0.0324, 0.0235], [-0.0324, -0.0235], [0.0124, -0.038]]
+)
+
+
+def _beside(p_t: np.ndarray) -> np.ndarray:
+    """Robot 1 left of the object, robot 2 right of it, level with p_t."""
+    return p_t + np.array([[-0.09, 0.0], [0.09, 0.0]])
+
+
+def test_the_way_is_the_wall_normal_at_one_wall_and_the_bisector_in_a_corner():
+    up = draw_direction(np.array([0.7, 0.09]), 0.04, ARENA, [], REACH)
+    np.testing.assert_allclose(up, [0.0, 1.0], atol=1e-9)
+    corner = draw_direction(np.array([0.1, 0.1]), 0.04, ARENA, [], REACH)
+    np.testing.assert_allclose(corner, [math.sqrt(0.5), math.sqrt(0.5)], atol=1e-6)
+    # an obstacle's face to the object's right: drawn to the left, away from it
+    box = np.array([[0.80, 0.3], [0.9, 0.3], [0.9, 0.5], [0.80, 0.5]])
+    left = draw_direction(np.array([0.7, 0.4]), 0.04, ARENA, [box], REACH)
+    np.testing.assert_allclose(left, [-1.0, 0.0], atol=1e-9)
+    # the object's circle REACH + 1 mm from everything: nothing to draw it from
+    assert draw_direction(np.array([0.7, 0.04 + REACH + 0.001]), 0.04, ARENA, [], REACH) is None
+
+
+def test_the_robots_close_below_the_objects_lowest_point_and_drive_the_length():
+    p_t = np.array([0.7, 0.038 + 0.07])  # the pentagon's lowest point 7 cm off the wall
+    plan = plan_draw(PENTAGON + p_t, _beside(p_t), ARENA, [], R_E, D_MIN, REACH, LENGTH, TUBE)
+    assert plan is not None
+    np.testing.assert_allclose(plan.d, [0.0, 1.0], atol=1e-9)
+    outline = PENTAGON + p_t
+    c, _ = minimum_enclosing_circle(outline)
+    # 1.2 cm beyond the lowest point, robot 1 on the left, r_e + 1 cm off the outline
+    low_y = outline[:, 1].min() - 0.012
+    np.testing.assert_allclose(plan.low[:, 1], low_y, atol=1e-9)
+    sides = [outline[:, 0].min() - R_E - 0.01, outline[:, 0].max() + R_E + 0.01]
+    np.testing.assert_allclose(plan.low[:, 0], sides, atol=1e-9)
+    # closed to d_min, about p_t
+    np.testing.assert_allclose(plan.grip, [[c[0] - 0.06, low_y], [c[0] + 0.06, low_y]], atol=1e-9)
+    assert plan.spacing == pytest.approx(D_MIN)
+    np.testing.assert_allclose(plan.end - plan.grip, [[0.0, LENGTH]] * 2, atol=1e-12)
+
+
+def test_the_robots_stop_where_the_wall_leaves_them_room():
+    # lowest point 5.5 cm off the wall: the robots' centres can go to r_e + 1 cm = 5 cm,
+    # 0.7 cm short of the 1.2 cm beyond that point
+    p_t = np.array([0.7, 0.038 + 0.055])
+    plan = plan_draw(PENTAGON + p_t, _beside(p_t), ARENA, [], R_E, D_MIN, REACH, LENGTH, TUBE)
+    assert plan is not None
+    assert plan.low[0, 1] == pytest.approx(0.05, abs=0.002)
+    assert plan.low[0, 1] >= 0.05 - 1e-9
+
+
+def test_no_draw_where_the_robots_cannot_get_below_the_object():
+    # lowest point 4 cm off the wall: a robot there would touch the wall
+    p_t = np.array([0.7, 0.038 + 0.04])
+    assert (
+        plan_draw(PENTAGON + p_t, _beside(p_t), ARENA, [], R_E, D_MIN, REACH, LENGTH, TUBE) is None
+    )
+    # 7 cm off two walls, in a corner: the robots beside it have no room at either wall
+    p_t = np.array([0.04 + 0.07, 0.038 + 0.07])
+    chi = p_t + np.array([[0.09, -0.05], [-0.05, 0.09]])
+    assert plan_draw(PENTAGON + p_t, chi, ARENA, [], R_E, D_MIN, REACH, LENGTH, TUBE) is None
+
+
+def test_the_draw_is_cut_short_of_an_obstacle_in_its_way():
+    p_t = np.array([0.7, 0.038 + 0.07])
+    # a box whose lower face is 0.30 m above the wall, out of the draw's reach
+    box = np.array([[0.55, 0.30], [0.85, 0.30], [0.85, 0.4], [0.55, 0.4]])
+    plan = plan_draw(PENTAGON + p_t, _beside(p_t), ARENA, [box], R_E, D_MIN, REACH, LENGTH, TUBE)
+    assert plan is not None
+    # the object's circle (p_t.y + L + r_t) stays 1 cm below the box, and so does the
+    # tube's bight, up to (0.30 - 0.12) / 2 ahead of the robots, 1.5 cm: L in 2 cm steps
+    _, r_t = minimum_enclosing_circle(PENTAGON)
+    bight = plan.grip[0, 1] + 0.5 * (TUBE - D_MIN)
+    fits = [
+        L
+        for L in np.arange(LENGTH, 0.1 - 1e-9, -0.02)
+        if p_t[1] + L + r_t + 0.01 <= 0.30 and bight + L + 0.015 <= 0.30
+    ]
+    assert plan.length == pytest.approx(fits[0]) == pytest.approx(0.12)
+
+
+@pytest.mark.parametrize(
+    ("heading", "target", "expect"),
+    [
+        (0.0, (1.0, 0.0), "forward"),  # straight ahead
+        (math.pi, (1.0, 0.0), "backward"),  # straight behind: back up, no turn
+        (math.pi / 2, (1.0, 0.0), "turn_right"),  # off by 90 degrees: turn on the spot
+        (-math.pi / 2, (1.0, 0.0), "turn_left"),
+    ],
+)
+def test_drive_to_turns_on_the_spot_then_drives_either_way(heading, target, expect):
+    v, w, there = drive_to(np.array([0.0, 0.0, heading]), np.array(target), 0.05, 0.4)
+    assert not there
+    if expect == "forward":
+        assert (v, w) == (pytest.approx(0.05), pytest.approx(0.0))
+    elif expect == "backward":
+        assert (v, w) == (pytest.approx(-0.05), pytest.approx(0.0, abs=1e-9))
+    else:
+        assert v == 0.0
+        assert w == pytest.approx(-0.4 if expect == "turn_right" else 0.4)
+
+
+def test_drive_to_aligns_with_the_axis_the_nearer_way_at_the_target():
+    pose = np.array([0.2, 0.3, 0.1])
+    # axis +y: 1.47 rad one way, 1.67 the other: turns toward +y (w > 0), 2 * error
+    v, w, there = drive_to(pose, pose[:2], 0.05, 5.0, np.array([0.0, 1.0]))
+    assert (v, there) == (0.0, False)
+    assert w == pytest.approx(2 * (math.pi / 2 - 0.1))
+    # axis -y is the same axis: the same turn
+    assert drive_to(pose, pose[:2], 0.05, 5.0, np.array([0.0, -1.0]))[1] == pytest.approx(w)
+    # aligned within 0.05 rad: there
+    aligned = np.array([0.2, 0.3, math.pi / 2 - 0.04])
+    assert drive_to(aligned, pose[:2], 0.05, 5.0, np.array([0.0, 1.0]))[2]
+
+
+def _pinned(gap: float, **extra) -> dict:
+    """The pentagon with its lowest point ``gap`` off the bottom wall, nothing else near."""
+    return {
+        "schema_version": 1,
+        "name": "wall_pinned",
+        "robots": {"initial": [[0.85, 0.45, math.pi / 2], [0.65, 0.45, math.pi / 2]]},
+        "objects": [
+            {
+                "name": "pentagon",
+                "vertices": PENTAGON.tolist(),
+                "pose": [0.75, gap + 0.038, 0.0],
+                "mass": 0.1,
+                "friction": 0.3,
+            }
+        ],
+        "receptacle": {"center": [0.15, 0.65], "size": [0.25, 0.25]},
+        "simulation": {"time_limit": 120.0},
+        **extra,
+    }
+
+
+def test_the_robots_draw_an_object_off_the_wall_in_the_world():
+    """Robots beside the pentagon, its lowest point 6 cm off the wall: the draw lifts it
+    most of its 0.2 m, with neither robot's rim touching the wall."""
+    scene = _pinned(0.06)
+    p_t = np.array([0.75, 0.098])
+    scene["robots"] = {
+        "initial": [[*(p_t + (-0.09, 0.02)), -math.pi / 2], [*(p_t + (0.09, 0.02)), -math.pi / 2]]
+    }
+    sc = parse_scenario(scene)
+    plant = make_plant(sc)
+    obs = plant.reset(0)
+    plan = plan_draw(
+        obs.object_outline, obs.chi, sc.arena.rect, obs.obstacles, R_E, D_MIN, REACH, LENGTH, TUBE
+    )
+    assert plan is not None
+    drawer = Drawer(plan, obs.t, 0.04, sc.robots.w_max)
+    start, lowest = obs.object_outline.mean(axis=0), np.inf
+    while not drawer.done and obs.t < 40.0:
+        obs = plant.step(Command(drawer.command(obs.t, obs.robots)))
+        lowest = min(lowest, float(obs.robots[:, 1].min()))
+    plant.close()
+    assert drawer.done and drawer.failed == ""
+    moved = obs.object_outline.mean(axis=0) - start
+    assert moved[1] >= 0.15  # of the 0.2 m the robots drove
+    assert abs(moved[0]) <= 0.03
+    assert lowest >= R_E  # the rims stayed off the wall
+
+
+def test_a_mission_draws_the_wall_pinned_object_off_and_delivers_it(tmp_path):
+    """The pentagon 5 cm from the bottom wall: the enveloping closes on it from the
+    arena's side, so the transport could only drag it along the wall; the draw lifts
+    it, and the mission delivers it without touching a wall."""
+    s = run_mission(parse_scenario(_pinned(0.05)), out_dir=tmp_path).summary
+    assert s["outcome"] == "delivered"
+    draws = s["envelop"]["draws"]
+    assert len(draws) == 1 and draws[0]["failed"] == "" and draws[0]["d"] == [0.0, 1.0]
+    assert s["clearance"]["min_wall_m"] > 0.0
+    assert s["times"]["total_s"] < 120.0
