@@ -8,12 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from tubeherd.control.stages.draw import Drawer, draw_direction, drive_to, plan_draw
-from tubeherd.core import Command, Rect
+from tubeherd.bench.draw import trial
+from tubeherd.control.stages.draw import TILT, draw_direction, drive_to, plan_draw
+from tubeherd.core import Rect
 from tubeherd.model.geometry import minimum_enclosing_circle
-from tubeherd.plants import make_plant
 from tubeherd.runner import run_mission
-from tubeherd.scenario import parse_scenario
+from tubeherd.scenario import load_scenario
 
 ARENA = Rect(0.0, 0.0, 1.4, 0.8)
 R_E, D_MIN, REACH, LENGTH, TUBE = 0.04, 0.12, 0.09, 0.2, 0.3
@@ -155,40 +155,27 @@ def _pinned(gap: float, **extra) -> dict:
 
 
 def test_the_robots_draw_an_object_off_the_wall_in_the_world():
-    """Robots beside the pentagon, its lowest point 6 cm off the wall: the draw lifts it
-    most of its 0.2 m, with neither robot's rim touching the wall."""
-    scene = _pinned(0.06)
-    p_t = np.array([0.75, 0.098])
-    scene["robots"] = {
-        "initial": [[*(p_t + (-0.09, 0.02)), -math.pi / 2], [*(p_t + (0.09, 0.02)), -math.pi / 2]]
-    }
-    sc = parse_scenario(scene)
-    plant = make_plant(sc)
-    obs = plant.reset(0)
-    plan = plan_draw(
-        obs.object_outline, obs.chi, sc.arena.rect, obs.obstacles, R_E, D_MIN, REACH, LENGTH, TUBE
-    )
-    assert plan is not None
-    drawer = Drawer(plan, obs.t, 0.04, sc.robots.w_max)
-    start, lowest = obs.object_outline.mean(axis=0), np.inf
-    while not drawer.done and obs.t < 40.0:
-        obs = plant.step(Command(drawer.command(obs.t, obs.robots)))
-        lowest = min(lowest, float(obs.robots[:, 1].min()))
-    plant.close()
-    assert drawer.done and drawer.failed == ""
-    moved = obs.object_outline.mean(axis=0) - start
-    assert moved[1] >= 0.15  # of the 0.2 m the robots drove
-    assert abs(moved[0]) <= 0.03
-    assert lowest >= R_E  # the rims stayed off the wall
+    """Robots beside the pentagon, its point nearest the wall 6 cm off it (one case of
+    ``tubeherd bench draw``): the draw carries it most of the 0.2 m the robots drive,
+    and further than the robots driven straight out, their rims off the wall."""
+    drawn = trial(PENTAGON.tolist(), 0.0, 0.06, TILT)
+    assert drawn["failed"] == ""
+    assert drawn["drawn_m"] >= 0.15
+    assert drawn["rim_wall_m"] >= 0.005
+    straight = trial(PENTAGON.tolist(), 0.0, 0.06, 0.0)
+    assert drawn["drawn_m"] > straight["drawn_m"]
 
 
 def test_a_mission_draws_the_wall_pinned_object_off_and_delivers_it(tmp_path):
-    """The pentagon 5 cm from the bottom wall: the enveloping closes on it from the
-    arena's side, so the transport could only drag it along the wall; the draw lifts
-    it, and the mission delivers it without touching a wall."""
-    s = run_mission(parse_scenario(_pinned(0.05)), out_dir=tmp_path).summary
+    """The shipped wall_pinned scene (the pentagon 5 cm from the bottom wall, a box on
+    the wall beside it): the enveloping closes on it from the arena's side, from where
+    the transport could only drag it along the wall into the box; the draw lifts it,
+    and the mission delivers it without touching the wall or the box."""
+    sc = load_scenario("wall_pinned")
+    assert sc.objects[0].pose[1] - 0.038 == pytest.approx(0.05)
+    s = run_mission(sc, out_dir=tmp_path).summary
     assert s["outcome"] == "delivered"
     draws = s["envelop"]["draws"]
     assert len(draws) == 1 and draws[0]["failed"] == "" and draws[0]["d"] == [0.0, 1.0]
-    assert s["clearance"]["min_wall_m"] > 0.0
+    assert s["clearance"]["min_wall_m"] > 0.0 and s["clearance"]["min_obstacle_m"] > 0.0
     assert s["times"]["total_s"] < 120.0

@@ -13,7 +13,7 @@ from typing import Any
 from tubeherd.errors import InputError
 
 #: The benchmark targets, each a module of this package.
-TARGETS = ("world", "estimation", "solver", "sweep", "live", "gym", "perception")
+TARGETS = ("world", "estimation", "solver", "sweep", "live", "gym", "perception", "draw")
 
 
 def run(target: str, args: argparse.Namespace) -> dict[str, Any]:

@@ -19,20 +19,31 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tubeherd.core import Rect
+from tubeherd.core import Observation, Rect
 from tubeherd.model.geometry import minimum_enclosing_circle
 from tubeherd.planning.grid import clearance
 
-__all__ = ["DrawPlan", "Drawer", "draw_direction", "drive_to", "plan_draw"]
+if TYPE_CHECKING:
+    from tubeherd.scenario.schema import Scenario
+
+__all__ = [
+    "TILT",
+    "DrawPlan",
+    "Drawer",
+    "draw_direction",
+    "drive_to",
+    "plan_draw",
+    "scenario_draw",
+]
 
 _ROOM = 0.01  # the robots' rims keep this from walls and obstacles, m
 _STEP = 0.005  # sampling of the paths checked, m
-_UNDER = (
-    0.012  # the robots' centres best lie this far beyond the object's point nearest the wall, m
-)
+_UNDER = 0.012  # the robots' centres best this far beyond the object's point nearest the wall, m
+TILT = 0.15  # the robots' lines of travel in the draw turn this toward each other, rad
 
 
 def draw_direction(
@@ -162,6 +173,23 @@ def plan_draw(
     return None
 
 
+def scenario_draw(scenario: Scenario, obs: Observation) -> DrawPlan | None:
+    """:func:`plan_draw` for the object and robots of ``obs``, with the scenario's
+    robots, tube, least robot distance and ``controller.guidance.draw_*``."""
+    g = scenario.controller.guidance
+    return plan_draw(
+        obs.object_outline,
+        obs.chi,
+        scenario.arena.rect,
+        obs.obstacles,
+        scenario.robots.radius,
+        scenario.controller.robot_distance[0],
+        g.draw_reach,
+        g.draw_distance,
+        scenario.tube.length,
+    )
+
+
 def _wrap(a: float) -> float:
     return float((a + np.pi) % (2 * np.pi) - np.pi)
 
@@ -204,10 +232,9 @@ class Drawer:
     cut short ends the manoeuvre: ``failed`` names that step ("" when none failed)."""
 
     LIMITS = {"descend": 25.0, "grip": 15.0, "turn": 12.0}  # s; draw: length / speed + 10
-    TILT = 0.15  # rad
 
-    def __init__(self, plan: DrawPlan, t: float, speed: float, w_max: float):
-        self.plan, self.speed, self.w_max = plan, speed, w_max
+    def __init__(self, plan: DrawPlan, t: float, speed: float, w_max: float, tilt: float = TILT):
+        self.plan, self.speed, self.w_max, self.tilt = plan, speed, w_max, tilt
         self.step = "descend"
         self.failed = ""
         self._since = t
@@ -236,12 +263,12 @@ class Drawer:
         return t - t0 >= window - 1e-9 and moved < 0.003 and turned < 0.05
 
     def _axes(self, robots: np.ndarray) -> np.ndarray:
-        """Each robot's line of travel in the draw: d turned ``TILT`` toward the other
+        """Each robot's line of travel in the draw: d turned ``tilt`` toward the other
         robot, so that the two keep pressing on the object, while they are further apart
         than at ``grip``."""
         p, chi = self.plan, robots[:, :2]
         n = np.array([-p.d[1], p.d[0]])
-        tilt = self.TILT if np.linalg.norm(chi[0] - chi[1]) > p.spacing + 0.002 else 0.0
+        tilt = self.tilt if np.linalg.norm(chi[0] - chi[1]) > p.spacing + 0.002 else 0.0
         inward = np.sign([(chi[1] - chi[0]) @ n, (chi[0] - chi[1]) @ n])
         return np.cos(tilt) * p.d + np.sin(tilt) * inward[:, None] * n
 

@@ -33,7 +33,7 @@ from tubeherd.control.mpc.transcription import (
     StateLayout,
     robots_state,
 )
-from tubeherd.control.stages.draw import Drawer, DrawPlan, plan_draw
+from tubeherd.control.stages.draw import Drawer, DrawPlan, scenario_draw
 from tubeherd.core import Command, Observation, Rect, Stage
 from tubeherd.model.estimation import marker_prior
 from tubeherd.model.geometry import points_in_polygon
@@ -510,18 +510,7 @@ class EnvelopingController(MPCController):
     # -------------------------------------------------------------- the draw
 
     def _plan_draw(self, obs: Observation) -> DrawPlan | None:
-        g, sc = self.guidance, self.scenario
-        return plan_draw(
-            obs.object_outline,
-            obs.chi,
-            sc.arena.rect,
-            obs.obstacles,
-            sc.robots.radius,
-            sc.controller.robot_distance[0],
-            g.draw_reach,
-            g.draw_distance,
-            sc.tube.length,
-        )
+        return scenario_draw(self.scenario, obs)
 
     def _draw_way(self, obs: Observation) -> np.ndarray | None:
         """The way d to draw the object, when a draw is allowed and one has room."""
@@ -558,8 +547,9 @@ class EnvelopingController(MPCController):
     def _draw_step(self, obs: Observation, **fields: Any) -> Command | None:
         """The draw's command while one runs, else None. A pending draw (its approach
         done, the paper's MPC enveloping toward the wall) starts when the robots are
-        level with p_t, or after half ``deadlock_time``, if :meth:`_can_descend`; it is
-        dropped after ``deadlock_time`` without."""
+        level with p_t, or after half ``deadlock_time``, if :meth:`_can_descend`; after
+        ``deadlock_time`` without, it is a dead-lock, and no draw is tried again in this
+        entry into the stage."""
         g, note = self.guidance, ""
         if self._draw_d is not None and self.phase == "envelop":
             p_t = fields["p_t"]
@@ -570,7 +560,13 @@ class EnvelopingController(MPCController):
             plan = self._plan_draw(obs)
             if plan is None or not self._can_descend(obs, plan):
                 if waited >= g.deadlock_time:
-                    self._draw_d = None  # no room to draw: the enveloping goes on
+                    # the robots cannot get beside the object: a dead-lock, and no more
+                    # draws from here
+                    self.deadlocks.append({"t": obs.t, "phase": "envelop"})
+                    self._draw_d, self._draw_tries = None, self.DRAWS
+                    if self._u is not None:
+                        self._bad.append(self._u)
+                    self.phase, self._approach = "approach", None
                     self.progress.reset()
                 return None
             self._start_draw(obs, plan)
