@@ -4,6 +4,7 @@ manoeuvre in the MuJoCo world, alone and within a mission."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from tubeherd.bench.draw import trial
 from tubeherd.control.stages.draw import TILT, draw_direction, drive_to, plan_draw
 from tubeherd.core import Rect
 from tubeherd.model.geometry import minimum_enclosing_circle
+from tubeherd.plants import make_plant
 from tubeherd.runner import run_mission
 from tubeherd.scenario import load_scenario
 
@@ -179,3 +181,36 @@ def test_a_mission_draws_the_wall_pinned_object_off_and_delivers_it(tmp_path):
     assert len(draws) == 1 and draws[0]["failed"] == "" and draws[0]["d"] == [0.0, 1.0]
     assert s["clearance"]["min_wall_m"] > 0.0 and s["clearance"]["min_obstacle_m"] > 0.0
     assert s["times"]["total_s"] < 120.0
+
+
+@pytest.mark.parametrize(("off", "phase"), [(0.03, "envelop"), (0.2, "approach")])
+def test_an_approach_stalled_at_its_point_envelops_from_there(off, phase):
+    """No progress for deadlock_time: within approach_tolerance (6 cm) of A, the open
+    side still short of approach_theta, the enveloping starts from there; further off,
+    the direction is marked bad and another approach is planned."""
+    from tubeherd.control import EnvelopingController
+    from tubeherd.model.kinematics import virtual_center
+
+    sc = load_scenario("wall_pinned", ["controller.guidance.replan_period=1000"])
+    c = EnvelopingController(sc)
+    plant = make_plant(sc)
+    obs = plant.reset(0)
+    plant.close()
+    p_t, r_t = minimum_enclosing_circle(obs.object_outline)
+    p_v = virtual_center(obs.chi, obs.markers)
+    c._target(obs, p_v, p_t, r_t, 0.9)  # plans an approach
+    assert c.phase == "approach" and c._u is not None
+    u = c._u.copy()
+    c._approach = p_v + np.array([off, 0.0])
+    dt = sc.simulation.control_period
+    notes = []
+    for k in range(1, round(sc.controller.guidance.deadlock_time / dt) + 2):
+        notes.append(c._target(replace(obs, t=k * dt), p_v, p_t, r_t, 0.9)[2])
+    assert c.phase == phase
+    assert len(c.deadlocks) == 1 and c.deadlocks[0]["phase"] == "approach"
+    if phase == "envelop":
+        assert "dead-lock at the approach point: envelop" in notes
+        assert c._bad == []
+    else:
+        assert "dead-lock: a new approach" in notes
+        np.testing.assert_allclose(c._bad[0], u)

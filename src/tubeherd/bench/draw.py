@@ -90,7 +90,8 @@ def bench_draw(quiet: bool = False) -> dict[str, Any]:
                 row[key] = trial(vertices, yaw, gap, tilt)
             rows.append(row)
     if not quiet:
-        print(f"the draw off a wall: {TILT} rad tilt toward each other, baseline none")
+        print(f"the draw off a wall, the robots tilted {TILT} rad toward each other")
+        print("baseline, in the same run: the robots driven straight out")
         print("| object | gap to the wall m | drawn m (tilt) | drawn m (straight) | draw s |")
         print("|---|---|---|---|---|")
         for r in rows:

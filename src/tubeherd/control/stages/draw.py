@@ -130,8 +130,9 @@ def plan_draw(
     room for, but not short of that point: level with the object's flanks, the robots
     would slide past them. It
     closes to ``grip``, d_min from the other robot, and drives ``length`` along d (less
-    where the robots, the object or the tube's bight ahead of them would come within
-    1 cm of something else, but not under half of it)."""
+    where the robots or the object would come within 1 cm of something else, or the
+    tube's bight, which sweeps up to half the tube's slack ahead of the robots and as
+    far to either side, within 1.5 cm; but not under half of it)."""
     p_t, r_t = minimum_enclosing_circle(outline)
     d = draw_direction(p_t, r_t, arena, obstacles, reach)
     if d is None:
@@ -155,15 +156,16 @@ def plan_draw(
             break
     else:
         return None
-    # the tube's bight at the end: between the robots, up to half its slack ahead of them
-    k = np.linspace(0.0, 0.5 * (tube_length - d_min), 6)[:, None, None]
-    a = np.linspace(-0.5 * d_min, 0.5 * d_min, 5)[None, :, None]
-    ahead = (k * d + a * n).reshape(-1, 2)
+    # the tube's bight sweeps ahead of the robots, up to half its slack, and as wide
+    slack = max(tube_length - d_min, 0.0)
+    half = 0.5 * d_min + 0.25 * slack
     for L in np.arange(length, 0.5 * length - 1e-9, -0.02):
         end = grip + L * d
         robots = [_path(grip[i], end[i]) for i in range(2)]
         carried = _path(p_t, p_t + L * d)
-        tube = end.mean(axis=0) + ahead
+        k = np.arange(0.0, L + 0.5 * slack + 1e-9, 0.01)[:, None, None]
+        a = np.linspace(-half, half, 7)[None, :, None]
+        tube = grip.mean(axis=0) + (k * d + a * n).reshape(-1, 2)
         if (
             all(_clear(q, arena, obstacles, room) for q in robots)
             and _clear(carried, arena, obstacles, r_t + _ROOM)
