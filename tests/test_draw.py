@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tubeherd.bench.draw import trial
-from tubeherd.control.stages.draw import TILT, draw_direction, drive_to, plan_draw
+from tubeherd.control.stages.draw import TILT, Drawer, draw_direction, drive_to, plan_draw
 from tubeherd.core import Rect
 from tubeherd.model.geometry import minimum_enclosing_circle
 from tubeherd.plants import make_plant
@@ -156,6 +156,79 @@ def _pinned(gap: float, **extra) -> dict:
     }
 
 
+def _unicycles(drawer: Drawer, robots: np.ndarray, dt: float, held=lambda k, x: x):
+    """Run ``drawer`` on two ideal unicycles (1) at poses ``robots`` until it is done;
+    ``held(k, new poses)`` may hold them back. The poses and each step's first period."""
+    steps, k = {}, 0
+    while not drawer.done and k < 4000:
+        steps.setdefault(drawer.step, k)
+        u = drawer.command(k * dt, robots)
+        v, w = u[[0, 2]], u[[1, 3]]
+        new = robots + dt * np.column_stack([v * np.cos(robots[:, 2]), v * np.sin(robots[:, 2]), w])
+        robots, k = held(k, new), k + 1
+    return robots, steps
+
+
+def test_the_drawer_walks_its_steps_on_ideal_unicycles():
+    """Descend to low, close to grip, turn along d tilted 0.15 rad inward, drive the
+    length: with nothing in the way every step ends at its targets."""
+    p_t = np.array([0.7, 0.038 + 0.07])
+    plan = plan_draw(PENTAGON + p_t, _beside(p_t), ARENA, [], R_E, D_MIN, REACH, LENGTH, TUBE)
+    robots = np.column_stack([_beside(p_t), [-math.pi / 2, -math.pi / 2]])
+    drawer = Drawer(plan, 0.0, 0.04, 0.4)
+    end, steps = _unicycles(drawer, robots, 0.05)
+    assert drawer.failed == ""
+    assert list(steps) == ["descend", "grip", "turn", "draw"]
+    # the draw's length along d, from where the robots closed (within the stop tolerance)
+    assert (end[:, :2].mean(axis=0) - plan.grip.mean(axis=0)) @ plan.d == pytest.approx(
+        LENGTH, abs=0.004 + 0.04 * 0.05
+    )
+    # tilted toward each other until 2 mm over d_min, then turned back along d: at most
+    # 6 mm closer than d_min (Drawer._axes)
+    spacing = np.linalg.norm(end[0, :2] - end[1, :2])
+    assert D_MIN - 0.006 <= spacing <= D_MIN + 0.004
+
+
+def test_the_drawer_fails_its_descent_when_the_robots_are_held():
+    p_t = np.array([0.7, 0.038 + 0.07])
+    plan = plan_draw(PENTAGON + p_t, _beside(p_t), ARENA, [], R_E, D_MIN, REACH, LENGTH, TUBE)
+    robots = np.column_stack([_beside(p_t), [-math.pi / 2, -math.pi / 2]])
+    start = robots.copy()
+    drawer = Drawer(plan, 0.0, 0.04, 0.4)
+    _, steps = _unicycles(drawer, robots, 0.05, held=lambda k, x: start)
+    assert drawer.failed == "descend" and list(steps) == ["descend"]
+    # it gave up once the robots had not moved for 1.5 s
+    assert drawer.done
+
+
+def test_the_grip_ends_where_the_object_holds_the_robots():
+    """Held 3 cm short of their grip targets, the robots end the grip after 1.5 s
+    without motion and go on to turn and draw."""
+    p_t = np.array([0.7, 0.038 + 0.07])
+    plan = plan_draw(PENTAGON + p_t, _beside(p_t), ARENA, [], R_E, D_MIN, REACH, LENGTH, TUBE)
+    robots = np.column_stack([plan.low, [0.0, math.pi]])
+    n = plan.grip - plan.low
+    stop = plan.low + n * (1 - 0.03 / np.linalg.norm(n, axis=1))[:, None]
+    state = {"grip": False}
+
+    def held(k, x):
+        if drawer.step == "grip":
+            state["grip"] = True
+            for i in range(2):  # the object: no closer than ``stop`` along the way in
+                a = (x[i, :2] - plan.low[i]) @ n[i] / (n[i] @ n[i])
+                if a > (stop[i] - plan.low[i]) @ n[i] / (n[i] @ n[i]):
+                    x[i, :2] = stop[i]
+        return x
+
+    drawer = Drawer(plan, 0.0, 0.04, 0.4)
+    drawer.step = "grip"
+    end, steps = _unicycles(drawer, robots, 0.05, held)
+    assert state["grip"] and drawer.failed == ""
+    assert list(steps) == ["grip", "turn", "draw"]
+    assert (end[:, :2].mean(axis=0) - stop.mean(axis=0)) @ plan.d >= LENGTH - 0.01
+
+
+@pytest.mark.slow
 def test_the_robots_draw_an_object_off_the_wall_in_the_world():
     """Robots beside the pentagon, its point nearest the wall 6 cm off it (one case of
     ``tubeherd bench draw``): the draw carries it most of the 0.2 m the robots drive,
@@ -168,6 +241,7 @@ def test_the_robots_draw_an_object_off_the_wall_in_the_world():
     assert drawn["drawn_m"] > straight["drawn_m"]
 
 
+@pytest.mark.slow
 def test_a_mission_draws_the_wall_pinned_object_off_and_delivers_it(tmp_path):
     """The shipped wall_pinned scene (the pentagon 5 cm from the bottom wall, a box on
     the wall beside it): the enveloping closes on it from the arena's side, from where

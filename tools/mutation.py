@@ -1,11 +1,11 @@
 """Mutation testing (``make mutation``): mutmut 3 over the fallback chain, the
-supervisor, the avoidance methods and the completion tests, each mutant run against the
-fast tests that reach its function; then a table of mutants killed and surviving per
-group, and the diff of every survivor.
+supervisor, the avoidance methods, the completion tests and the draw off a wall, each
+mutant run against the fast tests that reach its function; then a table of mutants
+killed and surviving per group, and the diff of every survivor.
 
 Writes ``out/mutation/report.md``. Exit status 1 when a mutant of the fallback chain or
-the supervisor survives, or fewer than 80 % of the avoidance or completion mutants are
-killed (the floors of issue 18). Each run starts afresh (mutmut's state is ``mutants/``,
+the supervisor survives, or fewer than 80 % of the avoidance, completion or draw
+mutants are killed (the floors of issue 18). Each run starts afresh (mutmut's state is ``mutants/``,
 removed first).
 """
 
@@ -32,6 +32,7 @@ GROUPS: dict[str, tuple[list[str], float]] = {
             f"{C}.mpc.controller.xǁMPCControllerǁ_next_input__mutmut_*",
             f"{C}.mpc.controller.xǁMPCControllerǁ_stale__mutmut_*",
             f"{C}.mpc.controller.xǁMPCControllerǁ_stale_stop__mutmut_*",
+            f"{C}.mpc.controller.xǁMPCControllerǁ_scripted__mutmut_*",
             f"{C}.stages.*ǁ_retry_weights__mutmut_*",
         ],
         1.0,
@@ -51,6 +52,7 @@ GROUPS: dict[str, tuple[list[str], float]] = {
         ],
         0.8,
     ),
+    "draw off a wall": ([f"{C}.stages.draw.*"], 0.8),
 }
 #: mutmut's exit codes of a mutant's test run
 KILLED, SURVIVED, NO_TESTS, TIMEOUT = 1, 0, 33, 36

@@ -266,8 +266,12 @@ class Drawer:
 
     def _axes(self, robots: np.ndarray) -> np.ndarray:
         """Each robot's line of travel in the draw: d turned ``tilt`` toward the other
-        robot, so that the two keep pressing on the object, while they are further apart
-        than at ``grip``."""
+        robot, so that the two keep pressing on the object, while they are more than
+        2 mm further apart than at ``grip`` (d_min). With no object between them they
+        come up to 6 mm under d_min while they turn back (a robot turns at 2 x its
+        heading error: 0.15 rad x 0.5 s x 0.04 m/s each). Holding d_min exactly, by a
+        tilt that fades over the last centimetre and turns outward below it, delivered
+        2 fewer of the 15 standard runs that draw, with 2 more contacts."""
         p, chi = self.plan, robots[:, :2]
         n = np.array([-p.d[1], p.d[0]])
         tilt = self.tilt if np.linalg.norm(chi[0] - chi[1]) > p.spacing + 0.002 else 0.0
