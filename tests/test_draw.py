@@ -158,7 +158,8 @@ def _pinned(gap: float, **extra) -> dict:
 
 def _unicycles(drawer: Drawer, robots: np.ndarray, dt: float, held=lambda k, x: x):
     """Run ``drawer`` on two ideal unicycles (1) at poses ``robots`` until it is done;
-    ``held(k, new poses)`` may hold them back. The poses and each step's first period."""
+    ``held(k, new poses)`` may hold them back. The poses, each step's first period and
+    the periods run."""
     steps, k = {}, 0
     while not drawer.done and k < 4000:
         steps.setdefault(drawer.step, k)
@@ -166,6 +167,7 @@ def _unicycles(drawer: Drawer, robots: np.ndarray, dt: float, held=lambda k, x: 
         v, w = u[[0, 2]], u[[1, 3]]
         new = robots + dt * np.column_stack([v * np.cos(robots[:, 2]), v * np.sin(robots[:, 2]), w])
         robots, k = held(k, new), k + 1
+    steps["end"] = k
     return robots, steps
 
 
@@ -178,7 +180,7 @@ def test_the_drawer_walks_its_steps_on_ideal_unicycles():
     drawer = Drawer(plan, 0.0, 0.04, 0.4)
     end, steps = _unicycles(drawer, robots, 0.05)
     assert drawer.failed == ""
-    assert list(steps) == ["descend", "grip", "turn", "draw"]
+    assert list(steps) == ["descend", "grip", "turn", "draw", "end"]
     # the draw's length along d, from where the robots closed (within the stop tolerance)
     assert (end[:, :2].mean(axis=0) - plan.grip.mean(axis=0)) @ plan.d == pytest.approx(
         LENGTH, abs=0.004 + 0.04 * 0.05
@@ -196,9 +198,10 @@ def test_the_drawer_fails_its_descent_when_the_robots_are_held():
     start = robots.copy()
     drawer = Drawer(plan, 0.0, 0.04, 0.4)
     _, steps = _unicycles(drawer, robots, 0.05, held=lambda k, x: start)
-    assert drawer.failed == "descend" and list(steps) == ["descend"]
-    # it gave up once the robots had not moved for 1.5 s
-    assert drawer.done
+    assert drawer.failed == "descend" and list(steps) == ["descend", "end"]
+    # it gave up once the robots had neither moved nor turned for 1.5 s: at t = 1.5 s,
+    # the 31st period
+    assert drawer.done and steps["end"] == 31
 
 
 def test_the_grip_ends_where_the_object_holds_the_robots():
@@ -224,7 +227,7 @@ def test_the_grip_ends_where_the_object_holds_the_robots():
     drawer.step = "grip"
     end, steps = _unicycles(drawer, robots, 0.05, held)
     assert state["grip"] and drawer.failed == ""
-    assert list(steps) == ["grip", "turn", "draw"]
+    assert list(steps) == ["grip", "turn", "draw", "end"]
     assert (end[:, :2].mean(axis=0) - stop.mean(axis=0)) @ plan.d >= LENGTH - 0.01
 
 
@@ -288,3 +291,22 @@ def test_an_approach_stalled_at_its_point_envelops_from_there(off, phase):
     else:
         assert "dead-lock: a new approach" in notes
         np.testing.assert_allclose(c._bad[0], u)
+
+
+@pytest.mark.parametrize("swapped", [False, True])
+def test_a_scripted_command_is_recorded_as_unplanned_in_the_robots_order(swapped):
+    """A draw's command (no solve): recorded with no result, no attempt and no
+    fallback, the plan dropped, as floats, in the robots' own order."""
+    from tubeherd.control import EnvelopingController
+
+    c = EnvelopingController(load_scenario("wall_pinned"))
+    c.labels.swapped = swapped
+    c._plan_index = 3
+    cmd = c._scripted(np.array([1, 2, 3, 4]), p_t=np.zeros(2), r_t=0.04, distance=0.1,
+                      theta=0.2, alpha_theta=0.0, steer_active=False, n_obstacles=0)  # fmt: skip
+    expected = [3.0, 4.0, 1.0, 2.0] if swapped else [1.0, 2.0, 3.0, 4.0]
+    assert np.asarray(cmd).tolist() == expected
+    rec = c.last
+    assert rec.command.dtype == np.float64 and rec.command.tolist() == expected
+    assert (rec.solved, rec.result, rec.attempts, rec.fallback) == (False, None, (), "")
+    assert rec.predicted is None and (c._plan, c._plan_index) == (None, 0)

@@ -19,12 +19,12 @@ from scipy.sparse import csgraph
 
 from tubeherd.core import Rect
 
-__all__ = ["ClearanceMap", "Route", "clearance"]
+__all__ = ["ClearanceMap", "Route", "clearance", "distance_to_convex"]
 
 _NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
 
 
-def _distance_to_convex(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+def distance_to_convex(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Distance of each point (n, 2) to a convex polygon (k, 2) (0 inside)."""
     a = np.asarray(poly, dtype=float)
     b = np.roll(a, -1, axis=0)
@@ -53,7 +53,7 @@ def clearance(points: np.ndarray, arena: Rect, obstacles: Sequence[np.ndarray]) 
         ]
     )
     for piece in obstacles:
-        clear = np.minimum(clear, _distance_to_convex(pts, np.asarray(piece, dtype=float)))
+        clear = np.minimum(clear, distance_to_convex(pts, np.asarray(piece, dtype=float)))
     return clear
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from tubeherd.core import Observation, Rect
 from tubeherd.model.geometry import minimum_enclosing_circle
-from tubeherd.planning.grid import clearance
+from tubeherd.planning.grid import clearance, distance_to_convex
 
 if TYPE_CHECKING:
     from tubeherd.scenario.schema import Scenario
@@ -52,28 +52,22 @@ def draw_direction(
     """The way to draw the object: away from the walls and obstacles within ``reach`` of
     its circle (p_t, r_t), each weighted by how close it is (the gradient of its
     distance, summed), as a unit vector; None when none is that close."""
-    pieces = [np.asarray(p, dtype=float) for p in obstacles]
-    walls = [
-        np.array([[arena.xmin - 1, arena.ymin - 1], [arena.xmin, arena.ymin - 1],
-                  [arena.xmin, arena.ymax + 1], [arena.xmin - 1, arena.ymax + 1]]),
-        np.array([[arena.xmax, arena.ymin - 1], [arena.xmax + 1, arena.ymin - 1],
-                  [arena.xmax + 1, arena.ymax + 1], [arena.xmax, arena.ymax + 1]]),
-        np.array([[arena.xmin - 1, arena.ymin - 1], [arena.xmax + 1, arena.ymin - 1],
-                  [arena.xmax + 1, arena.ymin], [arena.xmin - 1, arena.ymin]]),
-        np.array([[arena.xmin - 1, arena.ymax], [arena.xmax + 1, arena.ymax],
-                  [arena.xmax + 1, arena.ymax + 1], [arena.xmin - 1, arena.ymax + 1]]),
-    ]  # fmt: skip
-    far = Rect(-1e3, -1e3, 1e3, 1e3)  # a single piece's own distance, no walls
-    h = 1e-4
-    stencil = p_t + np.array([[h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])
+    x, y = p_t
+    near = [
+        (x - arena.xmin, np.array([1.0, 0.0])),
+        (arena.xmax - x, np.array([-1.0, 0.0])),
+        (y - arena.ymin, np.array([0.0, 1.0])),
+        (arena.ymax - y, np.array([0.0, -1.0])),
+    ]
+    h = 1e-4  # the obstacle pieces' gradients by central differences
+    stencil = p_t + h * np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    for piece in obstacles:
+        e = distance_to_convex(np.vstack([p_t, stencil]), np.asarray(piece, dtype=float))
+        near.append((float(e[0]), np.array([e[1] - e[2], e[3] - e[4]]) / (2 * h)))
     d = np.zeros(2)
-    for piece in (*walls, *pieces):
-        dist = float(clearance(p_t, far, [piece])[0])
-        if dist - r_t >= reach:
-            continue
-        e = clearance(stencil, far, [piece])
-        grad = np.array([e[0] - e[1], e[2] - e[3]]) / (2 * h)
-        d += (reach - max(dist - r_t, 0.0)) * grad
+    for dist, grad in near:
+        if dist - r_t < reach:
+            d += (reach - max(dist - r_t, 0.0)) * grad
     norm = float(np.linalg.norm(d))
     return None if norm < 1e-9 else d / norm
 
