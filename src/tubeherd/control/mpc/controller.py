@@ -341,7 +341,7 @@ class MPCController:
         """A command ``u`` (in the labels' order) that no solve planned: a stop, or a
         recovery manoeuvre's. The plan is dropped, so the next solve starts afresh."""
         self._plan, self._plan_index = None, 0  # pragma: no mutate (no plan: no index)
-        u = self.labels.inputs(np.asarray(u, dtype=float))
+        u = self.labels.inputs(u)  # as floats
         self.last = StepRecord(
             command=u,
             solved=False,
