@@ -263,8 +263,9 @@ def test_a_mission_draws_the_wall_pinned_object_off_and_delivers_it(tmp_path):
 @pytest.mark.parametrize(("off", "phase"), [(0.03, "envelop"), (0.2, "approach")])
 def test_an_approach_stalled_at_its_point_envelops_from_there(off, phase):
     """No progress for deadlock_time: within approach_tolerance (6 cm) of A, the open
-    side still short of approach_theta, the enveloping starts from there; further off,
-    the direction is marked bad and another approach is planned."""
+    side still short of approach_theta, the enveloping starts from there (a pending
+    draw kept); further off, the direction is marked bad and another approach is
+    planned (a pending draw dropped, else its approach would be planned again)."""
     from tubeherd.control import EnvelopingController
     from tubeherd.model.kinematics import virtual_center
 
@@ -279,18 +280,23 @@ def test_an_approach_stalled_at_its_point_envelops_from_there(off, phase):
     assert c.phase == "approach" and c._u is not None
     u = c._u.copy()
     c._approach = p_v + np.array([off, 0.0])
+    c._draw_d = np.array([0.0, 1.0])  # as if it were a draw's approach
     dt = sc.simulation.control_period
     notes = []
+    pending = []  # the pending draw after each period
     for k in range(1, round(sc.controller.guidance.deadlock_time / dt) + 2):
         notes.append(c._target(replace(obs, t=k * dt), p_v, p_t, r_t, 0.9)[2])
+        pending.append(c._draw_d)
     assert c.phase == phase
     assert len(c.deadlocks) == 1 and c.deadlocks[0]["phase"] == "approach"
     if phase == "envelop":
         assert "dead-lock at the approach point: envelop" in notes
         assert c._bad == []
+        np.testing.assert_allclose(c._draw_d, [0.0, 1.0])  # the draw still to come
     else:
-        assert "dead-lock: a new approach" in notes
+        k = notes.index("dead-lock: a new approach")
         np.testing.assert_allclose(c._bad[0], u)
+        assert pending[k] is None  # dropped: the next search is any direction's
 
 
 @pytest.mark.parametrize("swapped", [False, True])
@@ -310,3 +316,47 @@ def test_a_scripted_command_is_recorded_as_unplanned_in_the_robots_order(swapped
     assert rec.command.dtype == np.float64 and rec.command.tolist() == expected
     assert (rec.solved, rec.result, rec.attempts, rec.fallback) == (False, None, (), "")
     assert rec.predicted is None and (c._plan, c._plan_index) == (None, 0)
+
+
+def _box(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+
+
+def test_a_draws_approach_takes_a_footprint_4_cm_smaller():
+    """The object 6 cm from the right wall at the end of a corridor 19 cm wide: every
+    approach point with room for the robots beside the object lies in the corridor, whose
+    clearance (9.5 cm) is short of the footprint (0.12 m) and of the first relaxation
+    (0.10 m). No approach; the draw's approach (the open side to the wall) is found at
+    0.08 m, its route through the corridor."""
+    from tubeherd.control import EnvelopingController
+    from tubeherd.core import Observation
+    from tubeherd.model.kinematics import virtual_center
+
+    sc = load_scenario("wall_pinned", ["obstacles=[]"])
+    c = EnvelopingController(sc)
+    arena = sc.arena.rect
+    p_t = np.array([arena.xmax - 0.06 - 0.04, 0.4])  # the pentagon's +x vertex 6 cm off
+    corridor = (_box(0.6, 0.495, 1.18, 0.7), _box(0.6, 0.1, 1.18, 0.305))
+    robots = np.array([[0.35, 0.48, -math.pi / 2], [0.35, 0.32, -math.pi / 2]])
+    markers = np.array([[0.30, 0.44], [0.28, 0.40], [0.30, 0.36]])
+    obs = Observation(
+        t=0.0,
+        robots=robots,
+        markers=markers,
+        objects=(PENTAGON + p_t,),
+        obstacles=corridor,
+        receptacle=sc.receptacle.rect,
+        arena=arena,
+    )
+    p_c, r_t = minimum_enclosing_circle(obs.object_outline)
+    p_v = virtual_center(obs.chi, markers)
+    assert c._choose_approach(obs, p_v, p_c, r_t) is None
+    u = np.array([1.0, 0.0])
+    choice = c._choose_approach(obs, p_v, p_c, r_t, u)
+    assert choice is not None
+    np.testing.assert_allclose(choice[0], u)
+    A = choice[1]
+    assert 0.6 < A[0] < 1.18 and abs(A[1] - 0.4) < 1e-9  # in the corridor, on its axis
+    route = c.guide.route
+    np.testing.assert_allclose(route.points[-1], A)
+    assert 0.08 - 1e-9 <= route.min_clearance < 0.10

@@ -444,8 +444,9 @@ class EnvelopingController(MPCController):
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """The approach direction u and point A of least cost (see the class docstring);
         when none has room as configured, the first of the relaxations of ``SLIDE`` and of
-        the footprint that gives one. ``only``: that direction alone, with no test of
-        room for the robots beside the object (a draw's approach)."""
+        the footprint (2 cm smaller; a draw's approach also 4 cm) that gives one.
+        ``only``: that direction alone, with no test of room for the robots beside the
+        object (a draw's approach)."""
         g = self.guidance
         arena = inner_arena(self.scenario)
         scene = self.guide.clearance_map(arena, obs.obstacles)
@@ -454,8 +455,11 @@ class EnvelopingController(MPCController):
         )
         to_goal = self._transport_direction(scene, p_t, obs.receptacle.center)
         levels = [(g.footprint_envelop, self.SLIDE[:1]), (g.footprint_envelop, self.SLIDE[1:])]
-        if g.footprint_envelop - 0.02 >= self.guide.min_footprint - 1e-9:
-            levels.append((g.footprint_envelop - 0.02, self.SLIDE))
+        # smaller footprints, 2 cm a step: one for any approach, two for a draw's (which
+        # only has to bring the system to the object's side away from the wall)
+        for k in (1,) if only is None else (1, 2):
+            if g.footprint_envelop - 0.02 * k >= self.guide.min_footprint - 1e-9:
+                levels.append((g.footprint_envelop - 0.02 * k, self.SLIDE))
         for footprint, slide in levels:
             tree = blocked.tree(p_v, footprint, within=0.3)
             if tree is None:
@@ -643,7 +647,7 @@ class EnvelopingController(MPCController):
                         self.progress.reset()
                         return p_t, s.object_margin, "dead-lock at the approach point: envelop"
                     self._bad.append(self._u)
-                    self._approach = None
+                    self._approach, self._draw_d = None, None  # a draw's approach too
                     self.progress.reset()
                     return self.guide.carrot(p_v), g.approach_margin, "dead-lock: a new approach"
                 return self.guide.carrot(p_v), g.approach_margin, note
