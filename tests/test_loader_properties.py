@@ -8,6 +8,7 @@ import math
 import subprocess
 import sys
 
+import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -79,6 +80,18 @@ def _outcome(doc_text: str) -> tuple[str, list[str]]:
 def _short(messages: list[str]) -> None:
     assert 1 <= len(messages) <= 20
     assert all(0 < len(m) <= 400 for m in messages), max(messages, key=len)
+
+
+@pytest.mark.parametrize("tag", [10**400, "x" * 1000, "boxx"])
+def test_an_unknown_obstacle_type_is_named_shortly(tag):
+    """Found by the property below: pydantic's message repeats the union's tag in full."""
+    doc = copy.deepcopy(BASE)
+    doc["obstacles"] = [{"type": tag}]
+    kind, messages = _outcome(_dump(doc))
+    assert kind == "refused"
+    _short(messages)
+    (m,) = [m for m in messages if "obstacles.0.type" in m]
+    assert m.endswith("not one of 'box', 'cubes', 'polyline'")
 
 
 def _dump(doc) -> str:

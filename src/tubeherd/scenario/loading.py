@@ -202,6 +202,11 @@ def _format_error(err: dict[str, Any], data: Any) -> str:
         return f"{key}: required key is missing"
     if err["type"] == "too_long" and "Tuple" in err["msg"]:
         return f"{key} = {shorten(err.get('input'))}: too many values ({err['msg']})"
+    if err["type"] == "union_tag_invalid":  # pydantic's message repeats the tag in full
+        ctx = err.get("ctx", {})
+        tag = shorten(ctx.get("tag"))
+        name = str(ctx.get("discriminator", "type")).strip("'")
+        return f"{key}.{name} = {tag}: not one of {ctx.get('expected_tags')}"
     value = err.get("input")
     shown = "{...}" if isinstance(value, dict) else shorten(value)
     return f"{key} = {shown}: {err['msg']}"
