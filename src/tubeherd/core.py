@@ -94,8 +94,12 @@ class Observation:
         obstacles: one (K_i, 2) point set per convex obstacle piece.
         receptacle: the target zone R_z.
         arena: the walled rectangle the system moves in.
-        age: how old each part is, s, by name (``"robots"``, ``"markers"``,
-            ``"objects"``); empty for an observation that is all of time ``t``.
+        age: how old each part is when the controller gets it, s, by name
+            (``"robots"``, ``"markers"``, ``"objects"``, and per robot and marker where
+            a tracker gives them); ``"frame"`` is how old the frame itself is (the
+            present is ``t + age["frame"]``), so a part with an age above it was not
+            measured in this frame but predicted. Empty for an observation that is all
+            of the present time ``t``.
     """
 
     t: float

@@ -165,7 +165,7 @@ class Latency(ObservationWrapper):
         self._now = obs.t
         old = self._queue[0]
         age = self._now - old.t
-        return replace(old, age={"robots": age, "markers": age, "objects": age})
+        return replace(old, age={"frame": age, "robots": age, "markers": age, "objects": age})
 
 
 class CommandClip(PlantWrapper):

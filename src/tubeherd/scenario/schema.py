@@ -629,6 +629,12 @@ class ControllerSettings(_Model):
         description="the robots are stopped while their observed poses are older than this "
         "(a camera that lost their tags), s",
     )
+    latency_compensation: bool = Field(
+        True,
+        description="a late observation (age['frame'] > 0: a camera that lags) is brought "
+        "forward to the present before it is used: the robots by (1) under the commands sent "
+        "since the frame, the markers and the object by the estimated Jacobian",
+    )
     envelop: EnvelopingSettings = EnvelopingSettings()
     transport: TransportSettings = TransportSettings()
     estimator: EstimatorSettings = EstimatorSettings()

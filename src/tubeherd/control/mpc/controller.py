@@ -23,6 +23,13 @@ A failed solve never stops a run. The fallback chain, each case counted in
 Whatever the solver, the robots are stopped while their observed poses are older than
 ``controller.stale_limit`` (a camera that lost their tags: ``Observation.age``); the
 plan is then dropped and the estimator learns nothing across the gap ("stale").
+
+A late frame (``age["frame"] > 0``: a camera that lags) teaches the estimator as any
+other, and is then brought forward to the present before the stage uses it
+(``controller.latency_compensation``): the robots by the unicycle model (1) under the
+commands sent since the frame (:class:`CommandHistory`, shared by a mission's stages),
+the markers or the object by the estimated Jacobian, q + J (psi_now - psi_frame) as in
+(2) and (6).
 """
 
 from __future__ import annotations
@@ -38,11 +45,12 @@ from tubeherd.control.mpc.transcription import MPCResult
 from tubeherd.core import Command, Observation, Rect
 from tubeherd.model.estimation import JacobianEstimator, make_estimator
 from tubeherd.model.geometry import minimum_enclosing_circle
-from tubeherd.model.kinematics import R_R
+from tubeherd.model.kinematics import R_R, unicycle_step
 from tubeherd.scenario.schema import ControllerSettings, Scenario
 
 __all__ = [
     "FEASIBLE",
+    "CommandHistory",
     "Labels",
     "MPCController",
     "SolveRecord",
@@ -51,6 +59,7 @@ __all__ = [
     "fill_markers",
     "folded",
     "inner_arena",
+    "measured",
     "object_circle",
     "tightened",
 ]
@@ -248,6 +257,33 @@ class Labels:
         return q[::-1].copy() if self.swapped and q is not None else q
 
 
+@dataclass
+class CommandHistory:
+    """The commands sent to the robots (in the robots' own order), each with the time
+    from which it was applied, shared by a mission's stages: what a late frame is
+    brought forward with."""
+
+    sent: list[tuple[float, np.ndarray]] = field(default_factory=list)
+    keep: float = 5.0  #: s of history kept
+
+    def add(self, t: float, u: np.ndarray) -> None:
+        self.sent.append((float(t), np.asarray(u, dtype=float)))
+        while self.sent and self.sent[0][0] < t - self.keep:
+            self.sent.pop(0)
+
+    def robots_at(self, robots: np.ndarray, t0: float, t1: float) -> np.ndarray:
+        """The poses at ``t1`` of robots at ``robots`` (2, 3) at ``t0``: eq. (1) under the
+        commands held over [t0, t1) (each from its time to the next one's; zero before
+        the first)."""
+        p = np.array(robots, dtype=float)
+        times = [t for t, _ in self.sent] + [np.inf]
+        for (t, u), t_next in zip(self.sent, times[1:], strict=True):
+            dt = min(t_next, t1) - max(t, t0)
+            if dt > 1e-12:
+                p = unicycle_step(p, u, dt)
+        return p
+
+
 def folded(obs: Observation, tolerance: float) -> bool:
     """Whether the tube has folded onto the open side: its middle marker q_M lies more
     than ``tolerance`` on the side R_r (chi_1 - chi_2) of the robots' chord."""
@@ -258,6 +294,13 @@ def folded(obs: Observation, tolerance: float) -> bool:
     if not np.all(np.isfinite(q_M)) or length < 1e-9:
         return False
     return bool((q_M - chi.mean(axis=0)) @ n / length > tolerance)
+
+
+def measured(obs: Observation, parts: tuple[str, ...]) -> bool:
+    """Whether the ``parts`` (names of ``Observation.age``) were measured in this frame:
+    none older than the frame itself (a tracker's prediction across a lost tag is)."""
+    frame = obs.age.get("frame", 0.0)
+    return all(obs.age.get(k, 0.0) <= frame + 1e-9 for k in parts)
 
 
 def _usable(res: MPCResult) -> bool:
@@ -296,6 +339,11 @@ class MPCController:
         self._prev_points: np.ndarray | None = None
         self._attempts: list[SolveRecord] = []
         self.labels = Labels()
+        self.history = CommandHistory()
+        self._now = 0.0
+        #: the observation this period's command came from: the labels' view, brought
+        #: forward to the present (:meth:`_ahead`)
+        self.seen: Observation | None = None
 
     def summary(self) -> dict[str, Any]:
         """The stage's own figures for the run's summary (none by default)."""
@@ -318,12 +366,35 @@ class MPCController:
         ``Observation.age``) are older than the observation itself (a camera's
         prediction across a lost frame or tag) teaches nothing, and the next measured one
         is compared with the last measured one."""
-        age = obs.age
-        if age.get("robots", 0.0) > 0 or any(age.get(k, 0.0) > 0 for k in parts):
+        if not measured(obs, ("robots", *parts)):
             return
         if self._prev is not None and self._prev_points is not None:
             self.estimator.update(points - self._prev_points, obs.psi - self._prev.psi)
         self._prev, self._prev_points = obs, points
+
+    def _ahead(self, obs: Observation, carried: str) -> Observation:
+        """``obs`` (the labels' view) brought forward over ``age["frame"]`` to the
+        present: the robots by (1) under the commands sent since the frame, the
+        ``carried`` part (``"markers"`` or ``"objects"``) by the estimated Jacobian,
+        J (psi_now - psi_frame). Unchanged without a late frame, or with
+        ``controller.latency_compensation`` off."""
+        late = obs.age.get("frame", 0.0)
+        self._now = obs.t + late
+        if late <= 0 or not self.scenario.controller.latency_compensation:
+            self.seen = obs
+            return obs
+        raw = self.labels.view(obs)  # the robots' own order, as the history's commands
+        robots = self.labels.view(
+            replace(raw, robots=self.history.robots_at(raw.robots, obs.t, self._now))
+        ).robots
+        d = np.asarray(self.estimator.J) @ (robots[:, :2].reshape(4) - obs.psi)
+        if carried == "markers":
+            moved = {"markers": obs.markers + d.reshape(-1, 2)}
+        else:
+            moved = {"objects": tuple(o + d for o in obs.objects)}
+        age = {k: max(0.0, v - late) for k, v in obs.age.items() if k != "frame"}
+        self.seen = replace(obs, t=self._now, robots=robots, age=age, **moved)
+        return self.seen
 
     def _stale(self, obs: Observation) -> bool:
         """Whether the robots' observed poses are older than ``controller.stale_limit``."""
@@ -342,6 +413,7 @@ class MPCController:
         recovery manoeuvre's. The plan is dropped, so the next solve starts afresh."""
         self._plan, self._plan_index = None, 0  # pragma: no mutate (no plan: no index)
         u = self.labels.inputs(u)  # as floats
+        self.history.add(self._now, u)
         self.last = StepRecord(
             command=u,
             solved=False,
@@ -414,6 +486,7 @@ class MPCController:
         ``last``; ``predicted`` names the plan's quantity predicted for the next
         observation ("markers" or "p_t")."""
         u = self.labels.inputs(self._next_input(res, fallback))
+        self.history.add(self._now, u)
         ahead = self._plan_ahead(predicted)
         self.last = StepRecord(
             command=u,

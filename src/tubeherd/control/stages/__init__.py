@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from tubeherd.control.mpc.controller import Labels, MPCController
+from tubeherd.control.mpc.controller import CommandHistory, Labels, MPCController
 from tubeherd.control.stages.envelop import EnvelopingController, EnvelopingProblem
 from tubeherd.control.stages.transport import (
     TransportController,
@@ -47,15 +47,16 @@ def register_stage(name: str, factory: Callable[[Scenario], StageController]) ->
 def default_stages(scenario: Scenario, until: str | None = None) -> list[StageController]:
     """The paper's stage table for ``scenario``: enveloping, then transport; with
     ``until``, the table up to and including that stage. The MPC stages share one
-    :class:`~tubeherd.control.mpc.controller.Labels` (which robot is robot 1)."""
+    :class:`~tubeherd.control.mpc.controller.Labels` (which robot is robot 1) and one
+    :class:`~tubeherd.control.mpc.controller.CommandHistory` (what was sent)."""
     names = [Stage.ENVELOP, Stage.TRANSPORT]
     if until is not None:
         if until not in names:
             raise ValueError(f"until must be one of {[str(n) for n in names]}, got {until!r}")
         names = names[: names.index(until) + 1]
     stages = [STAGES[n](scenario) for n in names]
-    labels = Labels()
+    labels, history = Labels(), CommandHistory()
     for c in stages:
         if isinstance(c, MPCController):
-            c.labels = labels
+            c.labels, c.history = labels, history
     return stages

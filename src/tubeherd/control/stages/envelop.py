@@ -21,6 +21,7 @@ from tubeherd.control.mpc.controller import (
     fill_markers,
     folded,
     inner_arena,
+    measured,
     object_circle,
     tightened,
 )
@@ -678,11 +679,12 @@ class EnvelopingController(MPCController):
             self.progress.reset()
             relabelled = "the tube folded onto the open side: robots relabelled"
         obs = self.labels.view(obs)
-        predicted = self._plan_ahead("markers")
-        q = fill_markers(obs.markers, obs.chi, predicted)
         stale = self._stale(obs)
         if not stale:
             self._learn(obs, _measured(obs).reshape(-1))
+        obs = self._ahead(obs, "markers")
+        predicted = self._plan_ahead("markers")
+        q = fill_markers(obs.markers, obs.chi, predicted)
         p_t, r_t = object_circle(obs)
         chi = obs.chi
         p_v = virtual_center(chi, q)
@@ -760,9 +762,9 @@ class EnvelopingController(MPCController):
 
 def _measured(obs: Observation) -> np.ndarray:
     """The markers of this observation that were measured: NaN rows for those that a
-    camera's tracker predicted (``age["marker_j"] > 0``)."""
+    camera's tracker predicted (``age["marker_j"]`` above the frame's)."""
     q = np.array(obs.markers, dtype=float)
     for j in range(len(q)):
-        if obs.age.get(f"marker_{j + 1}", 0.0) > 0:
+        if not measured(obs, (f"marker_{j + 1}",)):
             q[j] = np.nan
     return q

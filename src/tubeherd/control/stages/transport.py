@@ -400,10 +400,11 @@ class TransportController(MPCController):
 
     def step(self, obs: Observation) -> Command:
         obs = self.labels.view(obs)
-        p_t, r_t = object_circle(obs)
         stale = self._stale(obs)
         if not stale:
-            self._learn(obs, p_t, ("objects",))
+            self._learn(obs, object_circle(obs)[0], ("objects",))
+        obs = self._ahead(obs, "objects")
+        p_t, r_t = object_circle(obs)
         T_z = obs.receptacle.center
         q = fill_markers(obs.markers, obs.chi, None)
         theta = relative_orientation(p_t, obs.chi, q, use_eq10=True)

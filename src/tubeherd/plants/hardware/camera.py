@@ -214,7 +214,7 @@ class StandInCamera:
             obstacles=self._obstacles,
             receptacle=self._receptacle,
             arena=self._arena,
-            age={"robots": age, "markers": age, "objects": age},
+            age={"frame": age, "robots": age, "markers": age, "objects": age},
         )
 
     def close(self) -> None:
