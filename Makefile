@@ -27,10 +27,13 @@ gl:
 	        --no-install-recommends $(GL_PACKAGES); \
 	else echo "make: rendering the camera needs EGL: sudo apt-get install $(GL_PACKAGES)" >&2; fi
 
+# The suite runs on TEST_WORKERS processes (pytest-xdist; 2 = the CI machine's cores).
+TEST_WORKERS ?= 2
+
 test: $(STAMP) gl
 	.venv/bin/ruff check src tests examples tools
 	.venv/bin/ruff format --check src tests examples tools
-	MPLBACKEND=Agg OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -q
+	MPLBACKEND=Agg OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -q -n $(TEST_WORKERS)
 
 # Mutation testing of the fallback chain, the supervisor, the avoidance methods and the
 # completion tests (tools/mutation.py); not part of `make test`.
