@@ -169,7 +169,7 @@ class OptiProblem:
                 obj += self.w["alpha_d"] * ca.sumsqr(
                     terms.residual_distance(pt, self.target, s.K_d)
                 )
-                obj += self.w["alpha_w"] * ca.sumsqr(ref._wall_residuals(chi1, chi2, pt, self.r_t))
+                obj += self.w["alpha_w"] * ca.sumsqr(ref._wall_residuals(pt, self.r_t))
                 pts = [chi1, pt, chi2]
             for w, b, active in self.planes:
                 for h in pts:

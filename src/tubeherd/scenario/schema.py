@@ -454,7 +454,9 @@ class TransportSettings(_Model):
     alpha_d: NonNegFloat = Field(10.0, description="weight of the distance term (23), 1")
     alpha_o: NonNegFloat = Field(100.0, description="weight of the obstacle term (24), 1")
     alpha_w: NonNegFloat = Field(
-        100.0, description="weight of the wall term (the walls as hyperplanes of (24)), 1"
+        100.0,
+        description="weight of the wall term: the bump (20) of the object's clearance from "
+        "each wall (the robots' rims are kept off the walls by (22c)), 1",
     )
     Q_u: Weights4 = Field(
         (1.0, 0.1, 1.0, 0.1), description="diagonal of Q_u in (8), [s^2/m^2, s^2, ...]"
@@ -521,8 +523,9 @@ class GuidanceSettings(_Model):
     )
     wall_margin: NonNegFloat = Field(
         0.05,
-        description="in transport, the robots and the object keep this clearance from the walls "
-        "(a bump as (20) on each wall), m; off within goal_radius of the receptacle's centre",
+        description="the clearance the wall term keeps from the walls (a bump as (20) on each "
+        "wall): of the robots and the feature points while approaching, of the object in "
+        "transport, m; off within goal_radius of the receptacle's centre",
     )
     passage_ahead: NonNegFloat = Field(
         0.6,

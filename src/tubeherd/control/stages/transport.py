@@ -121,15 +121,17 @@ class TransportProblem(ShootingProblem):
                 w["F_o"],
                 ca.vertcat(*avoidance_residuals(self.avoidance, [chi1, p_t, chi2], z), ca.SX(0, 1)),
             ),
-            Term("F_w", w["F_w"], self._wall_residuals(chi1, chi2, p_t)),
+            Term("F_w", w["F_w"], self._wall_residuals(p_t)),
         ]
 
-    def _wall_residuals(
-        self, chi1: ca.SX, chi2: ca.SX, p_t: ca.SX, r_t: ca.SX | None = None
-    ) -> ca.SX:
-        """The wall term of the transport: the robots' rims and the object's circle."""
-        r_e, r_t = self.robots.radius, self._r_t if r_t is None else r_t
-        return self.wall_residuals([(chi1, r_e), (chi2, r_e), (p_t, r_t)])
+    def _wall_residuals(self, p_t: ca.SX, r_t: ca.SX | None = None) -> ca.SX:
+        """The wall term of the transport, on the object's circle only. The robots' rims
+        are kept off the walls by (22c); a soft term on them too pushed them away from
+        a wall that the open side faces, against (22f) (the object would have to move
+        back with them), and the solves stopped at the iteration limit: on the
+        transports that start facing a wall, 100 % of those solves against 13-60 %
+        with the object's term alone (hard_012, medium_053/057/074 at e08acaa)."""
+        return self.wall_residuals([(p_t, self._r_t if r_t is None else r_t)])
 
     def input_constraints(self, x: ca.SX, u: ca.SX) -> list[Constraint]:
         """(22f) times ||chi_1 - chi_2||: (x1 - x2) dy - (y1 - y2) dx >= 0; and the
@@ -241,7 +243,7 @@ class TransportController(MPCController):
 
     With guidance on, (23) draws p_t to the carrot of a route from p_t to T_z for the
     transport system's footprint (replanned every ``replan_period`` and when p_t is
-    ``off_route``), and the walls repel the robots and the object (``wall_margin``). No
+    ``off_route``), and the walls repel the object (``wall_margin``). No
     progress along the route for ``deadlock_time`` is a dead-lock: the route's next
     stretch is blocked off (a disc on it) and the route replanned around it.
     """
