@@ -4,13 +4,14 @@ closed on it and the robots settled, for objects over the whole size range of (4
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tubeherd.control.stages.envelop import enclosed
+from tubeherd.control.stages.envelop import ENCLOSED_DEPTH, enclosed
 from tubeherd.core import Observation, Rect
-from tubeherd.model.geometry import points_in_polygon
+from tubeherd.model.geometry import minimum_enclosing_circle, points_in_polygon
 from tubeherd.model.kinematics import arc_tube_markers, max_object_radius
 from tubeherd.runner import LOG_NAME, run_mission
 from tubeherd.scenario import parse_scenario
@@ -33,9 +34,10 @@ def observation(d: float, obj_center: np.ndarray, r: float) -> Observation:
 def test_an_object_in_the_loop_with_the_open_side_closed_is_enclosed():
     r = 0.04
     # d = 0.14: the arc's deepest point lies 0.11 m below the robots' line (y = 0.4)
-    for y, held in ((0.35, True), (0.385, False), (0.42, False), (0.28, False)):
-        # 5 cm behind the open side: held; 1.5 cm behind it (less than r_t / 2 = 2 cm):
-        # not yet; ahead of the robots: no; beyond the tube's bottom (y = 0.294): no
+    for y, held in ((0.35, True), (0.393, True), (0.397, False), (0.42, False), (0.28, False)):
+        # 5 cm and 7 mm behind the open side: held; 3 mm behind it (less than
+        # ENCLOSED_DEPTH r_t = 6 mm): not yet; ahead of the robots: no; beyond the tube's
+        # bottom (y = 0.294): no
         assert enclosed(observation(0.14, np.array([0.7, y]), r)) is held, y
     # robots wide apart change nothing while the centre is held
     assert enclosed(observation(0.25, np.array([0.7, 0.35]), r))
@@ -116,19 +118,21 @@ def _loop_obs(chi, q, p_t, t=0.0, r_t=0.02):
 
 def test_enclosed_measures_depth_to_the_open_side_segment_inclusively():
     """The depth behind the open side is the distance to the segment chi_1 chi_2 (not to
-    its line), and a depth of exactly r_t / 2 counts."""
+    its line), and a depth of exactly ENCLOSED_DEPTH r_t counts."""
     chi = [[0.0, 0.0], [1.0, 0.0]]
     q = [[0.0, -1.0], [0.5, -1.0], [1.0, -1.0]]  # a box loop below the chord
-    # exactly r_t / 2 = 0.25 behind the middle of the open side: held
-    assert enclosed(_loop_obs(chi, q, [0.5, -0.25], r_t=0.5))
+    # exactly 0.15 r_t = 0.075 behind the middle of the open side: held; 1 mm less: not
+    assert ENCLOSED_DEPTH == 0.15
+    assert enclosed(_loop_obs(chi, q, [0.5, -0.075], r_t=0.5))
+    assert not enclosed(_loop_obs(chi, q, [0.5, -0.074], r_t=0.5))
     # the loop widens past chi_2: the point at x = 1.3 lies 0.2 below the chord's line
-    # but 0.36 from the segment's end chi_2
+    # but 0.36 from the segment's end chi_2 (0.15 r_t = 0.3 and 0.39)
     wide = [[0.0, -1.0], [1.6, -1.0], [1.6, -0.1]]
-    assert enclosed(_loop_obs(chi, wide, [1.3, -0.2], r_t=0.6))
-    assert not enclosed(_loop_obs(chi, wide, [1.3, -0.2], r_t=0.8))
+    assert enclosed(_loop_obs(chi, wide, [1.3, -0.2], r_t=2.0))
+    assert not enclosed(_loop_obs(chi, wide, [1.3, -0.2], r_t=2.6))
     # and past chi_1, on the other side
     wide1 = [[-0.6, -0.1], [-0.6, -1.0], [1.0, -1.0]]
-    assert enclosed(_loop_obs(chi, wide1, [-0.3, -0.2], r_t=0.6))
+    assert enclosed(_loop_obs(chi, wide1, [-0.3, -0.2], r_t=2.0))
     # the loop runs chi_1, q, chi_2: with chi_1 taken for chi_2 the point is outside
     assert enclosed(_loop_obs(chi, q, [0.1, -0.5], r_t=0.1))
 
@@ -219,3 +223,42 @@ def test_enveloping_done_thresholds_and_the_settling_window(base):
     for t in (0.0, 0.5, 1.0):
         last = c.done(_loop_obs(chi, q, held, t=t))
     assert last is None
+
+
+def test_a_large_objects_stall_just_outside_the_papers_2_cm_completes_once_settled(base):
+    """A stored state of the standard suite (easy_010): a large object (r_t 0.048 m)
+    with p_t 0.19 r_t behind the open side and ||p_v - p_t|| held at 2.3 cm, where the
+    run stalled for 110 s under a depth of r_t / 2. Once the robots have been still for
+    settle_time the loop's test ends the enveloping (and not before)."""
+    from tubeherd.control.stages.envelop import EnvelopingController
+
+    rec = json.loads((Path(__file__).parent / "data" / "stalled_enveloping.json").read_text())
+    base["arena"] = {k: rec["arena"][k] for k in ("width", "height")}
+    base["receptacle"] = {"center": [1.0064, 0.7568], "size": [0.2455, 0.2455]}
+    c = EnvelopingController(parse_scenario(base))
+    arena = Rect(0.0, 0.0, rec["arena"]["width"], rec["arena"]["height"])
+
+    def at(t: float) -> Observation:
+        return Observation(
+            t,
+            np.array(rec["robots"]),
+            np.array(rec["markers"]),
+            (np.array(rec["object"]),),
+            (),
+            Rect(0.8836, 0.634, 1.1291, 0.8795),
+            arena,
+        )
+
+    obs = at(0.0)
+    distance, theta = c.errors(obs)
+    assert 0.02 < distance < 0.025 and theta < 0.2
+    # p_t's depth behind the open side: between ENCLOSED_DEPTH r_t and the old r_t / 2
+    p_t, r_t = minimum_enclosing_circle(np.array(rec["object"]))
+    a, b = obs.chi
+    e = (b - a) / np.linalg.norm(b - a)
+    depth = abs(e[0] * (p_t - a)[1] - e[1] * (p_t - a)[0])
+    assert ENCLOSED_DEPTH * r_t < depth < 0.5 * r_t
+    assert enclosed(obs)
+    reasons = [c.done(at(0.15 * k)) for k in range(9)]  # 0 .. 1.2 s
+    assert reasons[:7] == [None] * 7  # not settled for 1 s yet (t < 1.0)
+    assert reasons[7:] == [LOOP, LOOP]

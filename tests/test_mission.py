@@ -97,6 +97,33 @@ def test_transport_is_done_when_p_t_is_in_the_receptacle(transport):
     assert transport.done(_obs(RECEPTACLE.center, 9.0)) == "p_t inside the receptacle"
 
 
+def test_an_escape_the_object_was_not_drawn_toward_is_not_chosen_again(transport):
+    """A transport escape (drawing the object toward room) that ends at its time limit
+    without the object drawn deadlock_progress toward its point marks the point failed:
+    the next escape point lies more than FAILED_REACH from it; one that got the object
+    drawn that far is not marked; with every point within reach failed there is none."""
+    g = transport.guidance
+    p_t = np.array([0.7, 0.06])  # at the bottom wall: room to turn lies ~0.15 m up
+    for moved, failed in ((0.0, True), (0.02, True), (0.04, False)):
+        transport.reset()
+        room = transport._room(_obs(p_t), p_t)
+        assert room is not None and 0.1 < np.linalg.norm(room - p_t) <= g.escape_reach + 0.01
+        transport._escape = (g.escape_time, room, p_t.copy())
+        now = p_t + moved * (room - p_t) / np.linalg.norm(room - p_t)
+        target, note = transport._target(_obs(now, g.escape_time + 0.15), now)
+        assert (len(transport._failed) == 1) is failed, moved
+        assert note.startswith("the object was not drawn out to the room") is failed
+        if failed:
+            # the next escape (the route still turns back) goes elsewhere
+            assert transport._escape is not None
+            assert np.linalg.norm(target - room) > transport.FAILED_REACH
+    transport.reset()
+    xs = np.arange(0.0, 1.41, 0.1)
+    transport._failed = [np.array([x, y]) for x in xs for y in np.arange(0.0, 0.81, 0.1)]
+    assert transport._room(_obs(p_t), p_t) is None
+    transport.reset()
+
+
 def test_transport_goes_back_to_enveloping_when_the_object_escapes(transport):
     transport.reset()
     patience = transport.settings.escape_patience

@@ -435,7 +435,7 @@ class EnvelopingSettings(_Model):
     done_in_loop: bool = Field(
         True,
         description="the enveloping is also complete when p_t lies inside the loop "
-        "{chi_1, q_1..q_m, chi_2} at least r_t / 2 behind its open side, theta is within done_theta and the robots have "
+        "{chi_1, q_1..q_m, chi_2} at least 0.15 r_t behind its open side, theta is within done_theta and the robots have "
         "settled (an equilibrium of (9) and (15) can keep ||p_v - p_t|| above done_distance "
         "for large objects); false: the paper's test alone",
     )

@@ -43,10 +43,16 @@ from tubeherd.planning.grid import clearance
 from tubeherd.planning.guidance import Guide, Progress, disc_polygon
 from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
 
-__all__ = ["FOLD", "EnvelopingController", "EnvelopingProblem"]
+__all__ = ["ENCLOSED_DEPTH", "FOLD", "EnvelopingController", "EnvelopingProblem"]
 
 #: The tube has folded onto the open side when its middle marker lies this far on it, m.
 FOLD = 0.02
+
+#: :func:`enclosed`: p_t lies at least this many r_t behind the open side. The paper's
+#: test ends large objects' envelopings at 0.21-0.25 r_t (the fewest of 234 in the
+#: standard suite), and their equilibrium of (9) and (15) holds at 0.18-0.24 r_t just
+#: outside its 2 cm: half r_t left 16 of them stalled there for 10-110 s.
+ENCLOSED_DEPTH = 0.15
 
 
 class EnvelopingProblem(ShootingProblem):
@@ -284,8 +290,9 @@ class EnvelopingProblem(ShootingProblem):
 
 def enclosed(obs: Observation) -> bool:
     """Whether the tube's loop holds the object: its centre p_t lies inside the loop
-    {chi_1, q_1..q_m, chi_2} (closed across the open side) and at least r_t / 2 behind
-    the open side, the segment chi_1 chi_2 (a tip of the object may still reach past it)."""
+    {chi_1, q_1..q_m, chi_2} (closed across the open side) and at least
+    ``ENCLOSED_DEPTH`` r_t behind the open side, the segment chi_1 chi_2 (a part of the
+    object may still reach past it, as at the paper's completion for large objects)."""
     if not np.all(np.isfinite(obs.markers)):
         return False
     p_t, r_t = object_circle(obs)
@@ -294,7 +301,7 @@ def enclosed(obs: Observation) -> bool:
         return False
     a, b = obs.chi
     t = np.clip((p_t - a) @ (b - a) / max(float((b - a) @ (b - a)), 1e-18), 0.0, 1.0)
-    return bool(np.linalg.norm(p_t - (a + t * (b - a))) >= 0.5 * r_t)
+    return bool(np.linalg.norm(p_t - (a + t * (b - a))) >= ENCLOSED_DEPTH * r_t)
 
 
 class EnvelopingController(MPCController):

@@ -272,13 +272,15 @@ class TransportController(MPCController):
         self.deadlocks: list[dict[str, Any]] = []
         self._blocks: list[np.ndarray] = []
         self._planned_at = -np.inf
-        self._escape: tuple[float, np.ndarray] | None = None  # (until, point)
+        self._escape: tuple[float, np.ndarray, np.ndarray] | None = None  # (until, point, from)
+        self._failed: list[np.ndarray] = []  # escape points the object was not drawn toward
 
     def reset(self) -> None:
         super().reset()
         self._outside = 0
         self._blocks = []
         self._escape = None
+        self._failed = []
         self._planned_at = -np.inf
         self.guide.route = self.guide.goal = None
         self.progress.reset()
@@ -291,10 +293,15 @@ class TransportController(MPCController):
         c = self.scenario.controller
         return 0.5 * c.robot_distance[1] + self.scenario.robots.radius + 0.02
 
-    def _room(self, obs: Observation, p_t: np.ndarray) -> np.ndarray:
+    #: Escape points within this of one the object was not drawn toward are not chosen, m.
+    FAILED_REACH = 0.15
+
+    def _room(self, obs: Observation, p_t: np.ndarray) -> np.ndarray | None:
         """Where to draw the object to get room: the nearest point within ``escape_reach``
         with room to turn, ahead of the system (where it can go without turning) rather
-        than behind; the roomiest one when none has room."""
+        than behind; the roomiest one when none has room. Not within ``FAILED_REACH`` of
+        an escape point that the object was not drawn toward (None when no other is
+        within reach)."""
         g = self.guidance
         cmap = self.guide.clearance_map(inner_arena(self.scenario), obs.obstacles)
         X, Y = np.meshgrid(cmap.xs, cmap.ys, indexing="ij")
@@ -303,7 +310,12 @@ class TransportController(MPCController):
         fwd = fwd / max(np.linalg.norm(fwd), 1e-9)
         ahead = ((X - p_t[0]) * fwd[0] + (Y - p_t[1]) * fwd[1]) / np.maximum(d, 1e-9)
         room = np.minimum(cmap.clearance, self._turn_room())
-        score = np.where(d <= g.escape_reach, room - 0.1 * d + 0.03 * ahead, -np.inf)
+        allowed = d <= g.escape_reach
+        for f in self._failed:
+            allowed &= np.hypot(X - f[0], Y - f[1]) > self.FAILED_REACH
+        if not allowed.any():
+            return None
+        score = np.where(allowed, room - 0.1 * d + 0.03 * ahead, -np.inf)
         i, j = np.unravel_index(int(np.argmax(score)), score.shape)
         return cmap.point(i, j)
 
@@ -321,7 +333,9 @@ class TransportController(MPCController):
         if cmap.clearance_at(p_t) >= self._turn_room():
             return None
         room = self._room(obs, p_t)
-        return room if np.linalg.norm(room - p_t) > 0.05 else None  # none better near
+        if room is None or np.linalg.norm(room - p_t) <= 0.05:
+            return None  # none better near
+        return room
 
     def _relaxation(self, obs: Observation, p_t: np.ndarray) -> float:
         """How far below d_min of (24) the margin must go for the system, at its least
@@ -353,14 +367,22 @@ class TransportController(MPCController):
                     self._blocks.append(disc_polygon(ahead, 0.08))
             self._planned_at = -np.inf
             room = self._room(obs, p_t)
-            self._escape = (obs.t + g.escape_time, room)
-            note = "dead-lock: out to the nearest room, then a new route"
+            if room is not None:
+                self._escape = (obs.t + g.escape_time, room, p_t.copy())
+                note = "dead-lock: out to the nearest room, then a new route"
+            else:
+                note = "dead-lock: a new route"
         if self._escape is not None:
-            until, room = self._escape
-            if obs.t < until and np.linalg.norm(p_t - room) > 0.04:
+            until, room, start = self._escape
+            gap = float(np.linalg.norm(p_t - room))
+            if obs.t < until and gap > 0.04:
                 return room, note
             self._escape = None
             self.progress.reset()
+            if gap > 0.04 and np.linalg.norm(start - room) - gap < g.deadlock_progress:
+                # the object was not drawn toward it: not that way again
+                self._failed.append(room)
+                note = "the object was not drawn out to the room: not that way again"
         stale = (
             self.guide.goal is None
             or obs.t - self._planned_at > g.replan_period
@@ -372,9 +394,10 @@ class TransportController(MPCController):
             self._planned_at = obs.t
             turn = self._turn_needed(obs, p_t)
             if turn is not None:
-                self._escape = (obs.t + g.escape_time, turn)
+                self._escape = (obs.t + g.escape_time, turn, p_t.copy())
                 self.progress.reset()
-                return turn, "a sharp turn and no room: first forward to where there is"
+                turned = "a sharp turn and no room: first forward to where there is"
+                return turn, "; ".join(x for x in (note, turned) if x)
         return self.guide.carrot(p_t), note
 
     def done(self, obs: Observation) -> str | None:
