@@ -414,7 +414,8 @@ class EnvelopingSettings(_Model):
         100.0,
         description="weight of the wall term while approaching (guidance on): the robots and "
         "the feature points keep controller.guidance.wall_margin from the walls by the bump "
-        "(20) on each wall; off while enveloping, where the object may lie at a wall, 1",
+        "(20) on each wall; in the envelop phase only while ||p_v - p_t|| > 0.15 m (nearer, "
+        "the object may lie at a wall), 1",
     )
     Q_u: Weights4 = Field(
         (1.0, 0.1, 1.0, 0.1), description="diagonal of Q_u in (8), [s^2/m^2, s^2, ...]"

@@ -54,6 +54,11 @@ FOLD = 0.02
 #: outside its 2 cm: half r_t left 16 of them stalled there for 10-110 s.
 ENCLOSED_DEPTH = 0.15
 
+#: With guidance on, the wall term is off in the enveloping only while ||p_v - p_t|| is
+#: within this, m (the object may lie at a wall); further off the tube, dragged along a
+#: wall at the bounds (7d), touched it in two standard runs.
+WALLS_NEAR = 0.15
+
 
 class EnvelopingProblem(ShootingProblem):
     """Problem 1: the enveloping MPC of eq. (7).
@@ -368,6 +373,7 @@ class EnvelopingController(MPCController):
         self._draw_since = 0.0
         self._drawer: Drawer | None = None
         self._draw_tries = 0
+        self._walls = self.phase == "approach"  # the wall term on in the next solve
 
     def reset(self) -> None:
         super().reset()
@@ -432,7 +438,7 @@ class EnvelopingController(MPCController):
             "alpha_d": 0.0,
             "alpha_t": s.alpha_t,
             "alpha_o": s.alpha_o,
-            "alpha_w": s.alpha_w if self.phase == "approach" else 0.0,
+            "alpha_w": s.alpha_w if self._walls else 0.0,
         }
 
     # -------------------------------------------------------------- the approach
@@ -712,6 +718,7 @@ class EnvelopingController(MPCController):
         if drawn is not None:
             return drawn
         target, margin, note = self._target(obs, p_v, p_t, r_t, theta)
+        self._walls = self.phase == "approach" or (self.guidance.enabled and distance > WALLS_NEAR)
         note = "; ".join(x for x in (relabelled, note) if x)
         steer = distance < s.d_a or (self.phase == "approach" and self.guidance.enabled)
         res, fallback = None, ""
@@ -730,7 +737,7 @@ class EnvelopingController(MPCController):
             obstacles = self.problem.avoidance.feedback(points, obs.obstacles)
             n_obs = len(obstacles)
 
-            walls = {} if self.phase == "approach" else {"alpha_w": 0.0}
+            walls = {} if self._walls else {"alpha_w": 0.0}
 
             def solve(weights: dict[str, float] | None) -> MPCResult:
                 return self.problem.solve(
