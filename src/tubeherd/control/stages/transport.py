@@ -34,7 +34,7 @@ from tubeherd.control.mpc.transcription import (
 from tubeherd.core import Command, Observation, Rect, Stage
 from tubeherd.model.estimation import object_prior
 from tubeherd.model.geometry import convex_hull, point_polygon_distance
-from tubeherd.model.kinematics import R_R, max_robot_distance, relative_orientation
+from tubeherd.model.kinematics import R_R, relative_orientation
 from tubeherd.planning.guidance import Guide, Progress, disc_polygon
 from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
 
@@ -63,9 +63,6 @@ class TransportProblem(ShootingProblem):
         As for :class:`~tubeherd.control.stages.envelop.EnvelopingProblem`; the
         weights are ``controller.transport``'s and d_min is its ``safe_margin``.
     """
-
-    #: A solve's d_max of (22d) below the robots' distance: they close at least this, m.
-    SHRINK = 0.005
 
     weight_names = ("alpha_u", "alpha_d", "alpha_o", "alpha_w")
 
@@ -164,7 +161,6 @@ class TransportProblem(ShootingProblem):
         weights: dict[str, float] | None = None,
         warm: MPCResult | None = None,
         shift: int | None = None,
-        d_max: float | None = None,
     ) -> MPCResult:
         """Solve problem (22) from the measured state.
 
@@ -186,9 +182,6 @@ class TransportProblem(ShootingProblem):
             Overrides of ``alpha_u``, ``alpha_d``, ``alpha_o``.
         warm, shift
             Warm start as for the enveloping problem.
-        d_max : float, optional
-            The upper limit of (22d) in this solve (default ``controller.robot_distance``'s):
-            with the robots further apart, ``SHRINK`` less than their distance.
 
         Returns
         -------
@@ -210,11 +203,6 @@ class TransportProblem(ShootingProblem):
             **self.weight_values(self.settings, self.weight_names, weights),
             **self.avoidance.values(obstacles),
         }
-        if d_max is not None:
-            lo, hi = self.d_range(x_init)
-            L = self.layout
-            d0 = float(np.linalg.norm(x_init[L.chi(1)] - x_init[L.chi(2)]))
-            values["d_range"] = np.array([lo, max(d_max, d0 - self.SHRINK)])
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         stride = self.nx + self.n_u
         r_t = float(r_t)
@@ -286,7 +274,6 @@ class TransportController(MPCController):
         self._planned_at = -np.inf
         self._escape: tuple[float, np.ndarray, np.ndarray] | None = None  # (until, point, from)
         self._failed: list[np.ndarray] = []  # escape points the object was not drawn toward
-        self._d_max: dict[float, float] = {}  # d_max of (22d) by r_t (mm), from (4)
 
     def reset(self) -> None:
         super().reset()
@@ -300,18 +287,6 @@ class TransportController(MPCController):
 
     def summary(self) -> dict[str, Any]:
         return {"deadlocks": list(self.deadlocks)}
-
-    def loop_d_max(self, r_t: float) -> float:
-        """The robots' largest distance in transport: where (4) still holds for the
-        object (:func:`max_robot_distance`); further apart the loop is too flat to hold
-        it. Cached by r_t to the millimetre (rounded up)."""
-        key = float(np.ceil(r_t * 1000.0) / 1000.0)
-        if key not in self._d_max:
-            c, sc = tightened(self.scenario.controller), self.scenario
-            self._d_max[key] = max_robot_distance(
-                key, sc.tube.length, sc.tube.markers, sc.robots.radius, *c.robot_distance
-            )
-        return self._d_max[key]
 
     def _turn_room(self) -> float:
         """The clearance the transport system needs to turn about the object, m."""
@@ -496,7 +471,6 @@ class TransportController(MPCController):
                     weights={**(weights or {}), **walls_off} or None,
                     warm=self._plan,
                     shift=self._plan_index,
-                    d_max=self.loop_d_max(r_t) if self.guidance.enabled else None,
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)
