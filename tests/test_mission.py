@@ -119,8 +119,17 @@ def test_an_escape_the_object_was_not_drawn_toward_is_not_chosen_again(transport
             assert np.linalg.norm(target - room) > transport.FAILED_REACH
     transport.reset()
     xs = np.arange(0.0, 1.41, 0.1)
-    transport._failed = [np.array([x, y]) for x in xs for y in np.arange(0.0, 0.81, 0.1)]
+    every = [np.array([x, y]) for x in xs for y in np.arange(0.0, 0.81, 0.1)]
+    transport._failed = list(every)
     assert transport._room(_obs(p_t), p_t) is None
+    # then no draw toward room at all: a dead-lock after deadlock_time only replans
+    notes = []
+    for k in range(int(g.deadlock_time / 0.15) + 2):
+        _, note = transport._target(_obs(p_t, 0.15 * k), p_t)
+        notes.append(note)
+        assert transport._escape is None
+    assert "dead-lock: a new route" in notes
+    assert not any("sharp turn" in n or "nearest room" in n for n in notes)
     transport.reset()
 
 

@@ -525,8 +525,9 @@ class GuidanceSettings(_Model):
     wall_margin: NonNegFloat = Field(
         0.05,
         description="the clearance the wall term keeps from the walls (a bump as (20) on each "
-        "wall): of the robots and the feature points while approaching, of the object in "
-        "transport, m; off within goal_radius of the receptacle's centre",
+        "wall): of the robots and the feature points while approaching and enveloping (there "
+        "only with ||p_v - p_t|| > 0.15 m), of the object in transport, m; off within "
+        "goal_radius of the receptacle's centre",
     )
     passage_ahead: NonNegFloat = Field(
         0.6,
@@ -540,7 +541,8 @@ class GuidanceSettings(_Model):
     escape_time: PositiveFloat = Field(
         6.0,
         description="after a dead-lock in transport, the object is first drawn this long toward "
-        "the point of most room within escape_reach, s",
+        "the point of most room within escape_reach (none within 0.15 m of a point it was not "
+        "drawn toward before), s",
     )
     escape_reach: PositiveFloat = Field(0.4, description="see escape_time, m")
     draw_reach: NonNegFloat = Field(

@@ -189,8 +189,9 @@ class EnvelopingProblem(ShootingProblem):
         ]
 
     def _wall_residuals(self, chi1: ca.SX, chi2: ca.SX, q: ca.SX) -> ca.SX:
-        """The wall term of the approach: the robots' rims and the feature points (the
-        tube sags between them, so they keep the whole margin)."""
+        """The wall term of the approach (and of the envelop phase beyond ``WALLS_NEAR``):
+        the robots' rims and the feature points (the tube sags between them, so they
+        keep the whole margin)."""
         r_e = self.robots.radius
         markers = [(q[2 * j : 2 * j + 2], 0.0) for j in range(self.m)]
         return self.wall_residuals([(chi1, r_e), (chi2, r_e), *markers])
@@ -321,7 +322,8 @@ class EnvelopingController(MPCController):
     the angle between u and the way to the receptacle) is the least; (9) then draws p_v
     along a route to A (its carrot), the object kept approach_margin further off by (15)
     and the steer term on, so that the system arrives with its open side facing the
-    object. ``envelop``: the paper's MPC, p_v drawn to p_t. No progress for
+    object. ``envelop``: the paper's MPC, p_v drawn to p_t (the wall term on while p_v is
+    more than ``WALLS_NEAR`` from p_t). No progress for
     ``deadlock_time`` in either phase is a dead-lock: the approach direction is marked
     bad and another is chosen. With guidance off, the paper's MPC from the start.
 
@@ -388,8 +390,9 @@ class EnvelopingController(MPCController):
 
     def done(self, obs: Observation) -> str | None:
         """Enveloping is complete: ||p_v - p_t|| and theta within their thresholds (the
-        paper's test), or (``done_in_loop``) the whole object inside the loop
-        (:func:`enclosed`), theta within its threshold and the robots settled: an
+        paper's test), or (``done_in_loop``) p_t inside the loop, ``ENCLOSED_DEPTH`` r_t
+        behind the open side (:func:`enclosed`), theta within its threshold and the
+        robots settled: an
         equilibrium of (9) and (15) can hold p_v more than ``done_distance`` from p_t.
         Not while a draw is pending or running; and an enveloping complete with the
         open side facing a wall within ``draw_reach`` starts a draw instead (the

@@ -244,8 +244,11 @@ class TransportController(MPCController):
     With guidance on, (23) draws p_t to the carrot of a route from p_t to T_z for the
     transport system's footprint (replanned every ``replan_period`` and when p_t is
     ``off_route``), and the walls repel the object (``wall_margin``). No
-    progress along the route for ``deadlock_time`` is a dead-lock: the route's next
-    stretch is blocked off (a disc on it) and the route replanned around it.
+    progress along the route for ``deadlock_time`` is a dead-lock: the object is first
+    drawn for ``escape_time`` toward the point of most room within ``escape_reach``
+    (as it is when the route turns back where there is no room to turn), then the
+    route's next stretch is blocked off (a disc on it) and the route replanned around
+    it. A point the object was not drawn toward is not chosen again (``FAILED_REACH``).
     """
 
     name = Stage.TRANSPORT
