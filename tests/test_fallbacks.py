@@ -7,13 +7,10 @@ what is under test is the chain's logic: suboptimal, plan, retry, stop.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
 from tubeherd.control import EnvelopingController, MPCResult, TransportController
-from tubeherd.control.stages.envelop import WALLS_NEAR
 from tubeherd.core import Observation
 from tubeherd.scenario import parse_scenario
 
@@ -111,17 +108,15 @@ def test_retry_drops_the_task_terms_and_keeps_the_safety_terms(ctrl):
     script = Script(_result(0, False, violation=1.0), _result(30, True))
     u = _steps(ctrl, script, 1)
     first, retry = script.calls
-    # the first solve overrides no weight: p_v lies 0.26 m from p_t, beyond WALLS_NEAR,
-    # where the wall term stays on in the enveloping too
-    assert ctrl.phase == "envelop" and first["weights"] is None
-    assert ctrl.errors(_obs(ctrl))[0] > WALLS_NEAR
+    # the first solve overrides no weight but the wall term's, off outside the approach
+    assert ctrl.phase == "envelop" and first["weights"] == {"alpha_w": 0.0}
     assert first["steer_active"] in (True, False)
     assert retry["weights"] == {
         "alpha_u": s.alpha_u,
         "alpha_d": 0.0,
         "alpha_t": s.alpha_t,
         "alpha_o": s.alpha_o,
-        "alpha_w": s.alpha_w,
+        "alpha_w": 0.0,
     }
     assert retry["alpha_theta"] == 0.0 and retry["steer_active"] is False
     np.testing.assert_allclose(u[0], [0.030, 0.0, 0.030, 0.0])
@@ -238,6 +233,7 @@ def test_a_converged_retry_is_used_whatever_violation_it_reports(ctrl):
 def test_a_restart_is_two_solver_calls_each_counted_and_logged(ctrl):
     """A restart (``other``: the call not kept) is two solves: both times, iterations
     and statuses recorded in call order, ``restarts_kept`` only when the second won."""
+    from dataclasses import replace
 
     from tubeherd.control.mpc.controller import SolveRecord
 
@@ -258,6 +254,7 @@ def test_a_restart_is_two_solver_calls_each_counted_and_logged(ctrl):
 def test_poses_older_than_the_stale_limit_stop_the_robots_at_the_limit_not(ctrl):
     """Robots' poses aged exactly ``stale_limit`` are used; older ones stop the robots
     without a solve, drop the plan and count a stale stop."""
+    from dataclasses import replace
 
     limit = ctrl.scenario.controller.stale_limit
     script = Script(_result(0, True), _result(100, True))
@@ -280,22 +277,10 @@ def test_poses_older_than_the_stale_limit_stop_the_robots_at_the_limit_not(ctrl)
     np.testing.assert_allclose(np.asarray(u), [0.100, 0.0, 0.100, 0.0])
 
 
-def test_the_enveloping_retry_keeps_the_wall_term_only_away_from_the_object(ctrl):
-    """In the envelop phase the first solve and its retry both have the wall term on
-    while p_v is more than WALLS_NEAR from p_t, and both off nearer."""
+def test_the_enveloping_retry_keeps_the_wall_term_only_in_the_approach(ctrl):
     s = ctrl.settings
     assert s.alpha_w not in (0.0, 1.0)
-    for y, on in ((0.45, True), (0.30, False)):
-        ctrl.reset()
-        ctrl.phase = "envelop"  # past the approach point
-        obs = _obs(ctrl)
-        sq = obs.objects[0] - obs.objects[0].mean(axis=0) + [0.7, y]
-        obs = replace(obs, objects=(sq,))
-        script = Script(_result(0, False, violation=1.0), _result(30, True))
-        ctrl.problem.solve = script
-        ctrl.step(obs)
-        assert ctrl.phase == "envelop"
-        assert (ctrl.errors(obs)[0] > WALLS_NEAR) is on
-        first, retry = script.calls
-        assert first["weights"] == (None if on else {"alpha_w": 0.0})
-        assert retry["weights"]["alpha_w"] == (s.alpha_w if on else 0.0)
+    ctrl.phase = "approach"
+    assert ctrl._retry_weights()["alpha_w"] == s.alpha_w
+    ctrl.phase = "envelop"
+    assert ctrl._retry_weights()["alpha_w"] == 0.0

@@ -414,8 +414,7 @@ class EnvelopingSettings(_Model):
         100.0,
         description="weight of the wall term while approaching (guidance on): the robots and "
         "the feature points keep controller.guidance.wall_margin from the walls by the bump "
-        "(20) on each wall; in the envelop phase only while ||p_v - p_t|| > 0.15 m (nearer, "
-        "the object may lie at a wall), 1",
+        "(20) on each wall; off while enveloping, where the object may lie at a wall, 1",
     )
     Q_u: Weights4 = Field(
         (1.0, 0.1, 1.0, 0.1), description="diagonal of Q_u in (8), [s^2/m^2, s^2, ...]"
@@ -525,9 +524,8 @@ class GuidanceSettings(_Model):
     wall_margin: NonNegFloat = Field(
         0.05,
         description="the clearance the wall term keeps from the walls (a bump as (20) on each "
-        "wall): of the robots and the feature points while approaching and enveloping (there "
-        "only with ||p_v - p_t|| > 0.15 m), of the object in transport, m; off within "
-        "goal_radius of the receptacle's centre",
+        "wall): of the robots and the feature points while approaching, of the object in "
+        "transport, m; off within goal_radius of the receptacle's centre",
     )
     passage_ahead: NonNegFloat = Field(
         0.6,

@@ -54,11 +54,6 @@ FOLD = 0.02
 #: outside its 2 cm: half r_t left 16 of them stalled there for 10-110 s.
 ENCLOSED_DEPTH = 0.15
 
-#: With guidance on, the wall term is off in the enveloping only while ||p_v - p_t|| is
-#: within this, m (the object may lie at a wall); further off the tube, dragged along a
-#: wall at the bounds (7d), touched it in two standard runs.
-WALLS_NEAR = 0.15
-
 
 class EnvelopingProblem(ShootingProblem):
     """Problem 1: the enveloping MPC of eq. (7).
@@ -189,9 +184,8 @@ class EnvelopingProblem(ShootingProblem):
         ]
 
     def _wall_residuals(self, chi1: ca.SX, chi2: ca.SX, q: ca.SX) -> ca.SX:
-        """The wall term of the approach (and of the envelop phase beyond ``WALLS_NEAR``):
-        the robots' rims and the feature points (the tube sags between them, so they
-        keep the whole margin)."""
+        """The wall term of the approach: the robots' rims and the feature points (the
+        tube sags between them, so they keep the whole margin)."""
         r_e = self.robots.radius
         markers = [(q[2 * j : 2 * j + 2], 0.0) for j in range(self.m)]
         return self.wall_residuals([(chi1, r_e), (chi2, r_e), *markers])
@@ -322,8 +316,7 @@ class EnvelopingController(MPCController):
     the angle between u and the way to the receptacle) is the least; (9) then draws p_v
     along a route to A (its carrot), the object kept approach_margin further off by (15)
     and the steer term on, so that the system arrives with its open side facing the
-    object. ``envelop``: the paper's MPC, p_v drawn to p_t (the wall term on while p_v is
-    more than ``WALLS_NEAR`` from p_t). No progress for
+    object. ``envelop``: the paper's MPC, p_v drawn to p_t. No progress for
     ``deadlock_time`` in either phase is a dead-lock: the approach direction is marked
     bad and another is chosen. With guidance off, the paper's MPC from the start.
 
@@ -375,7 +368,6 @@ class EnvelopingController(MPCController):
         self._draw_since = 0.0
         self._drawer: Drawer | None = None
         self._draw_tries = 0
-        self._walls = self.phase == "approach"  # the wall term on in the next solve
 
     def reset(self) -> None:
         super().reset()
@@ -441,7 +433,7 @@ class EnvelopingController(MPCController):
             "alpha_d": 0.0,
             "alpha_t": s.alpha_t,
             "alpha_o": s.alpha_o,
-            "alpha_w": s.alpha_w if self._walls else 0.0,
+            "alpha_w": s.alpha_w if self.phase == "approach" else 0.0,
         }
 
     # -------------------------------------------------------------- the approach
@@ -721,7 +713,6 @@ class EnvelopingController(MPCController):
         if drawn is not None:
             return drawn
         target, margin, note = self._target(obs, p_v, p_t, r_t, theta)
-        self._walls = self.phase == "approach" or (self.guidance.enabled and distance > WALLS_NEAR)
         note = "; ".join(x for x in (relabelled, note) if x)
         steer = distance < s.d_a or (self.phase == "approach" and self.guidance.enabled)
         res, fallback = None, ""
@@ -740,7 +731,7 @@ class EnvelopingController(MPCController):
             obstacles = self.problem.avoidance.feedback(points, obs.obstacles)
             n_obs = len(obstacles)
 
-            walls = {} if self._walls else {"alpha_w": 0.0}
+            walls = {} if self.phase == "approach" else {"alpha_w": 0.0}
 
             def solve(weights: dict[str, float] | None) -> MPCResult:
                 return self.problem.solve(
