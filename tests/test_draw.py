@@ -8,6 +8,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
 from tubeherd.bench.draw import trial
 from tubeherd.control.stages.draw import TILT, Drawer, draw_direction, drive_to, plan_draw
@@ -90,15 +91,20 @@ def test_the_draw_is_cut_short_of_an_obstacle_in_its_way():
     plan = plan_draw(PENTAGON + p_t, _beside(p_t), ARENA, [box], R_E, D_MIN, REACH, LENGTH, TUBE)
     assert plan is not None
     # the object's circle (p_t.y + L + r_t) stays 1 cm below the box, and so does the
-    # tube's bight, up to (0.30 - 0.12) / 2 ahead of the robots, 1.5 cm: L in 2 cm steps
+    # tube's bight, 1.5 cm: the arc of length TUBE over the chord D_MIN, half-angle a
+    # with sin(a) / a = D_MIN / TUBE, rises R (1 - cos a) = 0.108 m above the robots
+    # (R = TUBE / 2a); L in 2 cm steps
     _, r_t = minimum_enclosing_circle(PENTAGON)
-    bight = plan.grip[0, 1] + 0.5 * (TUBE - D_MIN)
+    a = brentq(lambda a: np.sin(a) / a - D_MIN / TUBE, 1e-6, np.pi - 1e-9)
+    rise = TUBE / (2 * a) * (1 - np.cos(a))
+    assert rise == pytest.approx(0.108, abs=0.001)
+    bight = plan.grip[0, 1] + rise
     fits = [
         L
         for L in np.arange(LENGTH, 0.1 - 1e-9, -0.02)
         if p_t[1] + L + r_t + 0.01 <= 0.30 and bight + L + 0.015 <= 0.30
     ]
-    assert plan.length == pytest.approx(fits[0]) == pytest.approx(0.12)
+    assert plan.length == pytest.approx(fits[0]) == pytest.approx(0.10)
 
 
 @pytest.mark.parametrize(

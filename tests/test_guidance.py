@@ -184,3 +184,44 @@ def test_the_approach_slides_along_its_direction_when_the_default_point_has_no_r
     gap = min(np.linalg.norm(box - A, axis=1).min() for box in ring)
     assert gap >= g.footprint_envelop - 0.02 - 0.05 * np.sqrt(2)
     assert np.linalg.norm(c.guide.route.points[-1] - A) <= g.resolution * 1.5
+
+
+def _enveloping(base):
+    from tubeherd.control import EnvelopingController
+    from tubeherd.scenario import parse_scenario
+
+    sc = parse_scenario(base)
+    return EnvelopingController(sc), sc
+
+
+def _observation(sc, obstacles):
+    from tubeherd.core import Observation
+    from tubeherd.model.kinematics import arc_tube_markers
+
+    robots = np.array(sc.robots.initial, dtype=float)
+    q = arc_tube_markers(robots[0, :2], robots[1, :2], sc.tube.length, sc.tube.markers, side=1)
+    obj = np.array(sc.objects[0].vertices) + sc.objects[0].pose[:2]
+    return Observation(0.0, robots, q, (obj,), tuple(obstacles), sc.receptacle.rect, sc.arena.rect)
+
+
+def _box(centre, half):
+    return np.asarray(centre) + np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * np.asarray(half)
+
+
+def test_an_approach_point_needs_a_clear_way_to_the_object(base):
+    """The band from A to the object's near side, half either side of the line: a box in
+    it (between the robots' tracks, or under an edge) blocks the way; one whose side lies
+    r_e + 6 mm beyond an edge does not, one at r_e + 4 mm does."""
+    c, sc = _enveloping(base)
+    p_t, r_t, half, r_e = np.array([0.7, 0.45]), 0.03, 0.1, sc.robots.radius
+    u = np.array([0.0, 1.0])  # the system comes up from below
+    A = p_t - u * (r_t + 0.2)
+    way = lambda *boxes: c._clear_way(_observation(sc, boxes), A, u, p_t, r_t, half)  # noqa: E731
+    assert way()
+    assert not way(_box([0.70, 0.33], [0.01, 0.01]))  # on the line, 2 cm square
+    assert not way(_box([0.64, 0.33], [0.01, 0.01]))  # between the tracks
+    x = 0.7 + half + r_e + 0.006 + 0.02  # the box's near side r_e + 6 mm beyond the edge
+    assert way(_box([x, 0.33], [0.02, 0.02]))
+    assert not way(_box([x - 0.002, 0.33], [0.02, 0.02]))
+    # the object's near side bounds the band: a box beyond the object is not in the way
+    assert way(_box([0.70, 0.55], [0.02, 0.02]))

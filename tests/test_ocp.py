@@ -407,3 +407,22 @@ def test_separating_hyperplanes_separate_the_hulls_at_every_stage():
             assert bound.min() >= -1e-6
         dist = np.array([polygon_distance(p[None], box) for p in pts])
         assert np.all(dist >= bound - 1e-6)
+
+
+def test_the_loop_distance_draws_the_transport_plan_together(transport_solutions):
+    """F_r with r_hi below the robots' distance (0.25 m; the default r_hi is d_max) ends
+    the plan at r_hi (within 5 mm), which is F_r's upper end at the last stage; with the
+    default the robots stay about as far apart, within d_max of (22d)."""
+    sols, (_, p_t, J_t, T_z) = transport_solutions
+    robots = np.array([[0.825, 0.4, np.pi / 2], [0.575, 0.4, np.pi / 2]])
+    P = sols["fatrop"][0]
+    plans = [
+        P.solve(robots, p_t, J_t, T_z, 0.04),
+        P.solve(robots, p_t, J_t, T_z, 0.04, r_hi=0.20),
+    ]
+    apart = [np.linalg.norm(np.subtract(*res.robots[-1, :, :2])) for res in plans]
+    # the first stage is not held to r_hi: no step closes 5 cm
+    assert np.linalg.norm(np.subtract(*plans[1].robots[1, :, :2])) > 0.24
+    d_hi = CTRL.robot_distance[1]
+    assert apart[0] == pytest.approx(0.25, abs=0.01) and apart[0] <= d_hi + TOL
+    assert apart[1] == pytest.approx(0.20, abs=0.005)

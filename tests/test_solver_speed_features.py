@@ -35,6 +35,24 @@ def test_fixture_has_both_kinds_obstacles_and_warm_starts(recorded, tmp_path):
     np.testing.assert_array_equal(again[0].args["robots"], recorded[0].args["robots"])
 
 
+def test_a_recorded_loop_distance_is_kept_and_replayed(recorded, tmp_path):
+    """r_hi (the transport's loop distance) survives the file and reaches the solve:
+    the replayed plan ends at it (F_r's upper end at the last stage), within 5 mm; an
+    absent r_hi (the guidance off) stays absent."""
+    import copy
+
+    from tubeherd.bench.problems import _TR_ARGS, _capture
+
+    assert "r_hi" not in _capture("transport", _TR_ARGS, (), {"r_hi": None})
+    p = copy.deepcopy(_pick(recorded, "transport", with_obstacles=False))
+    p.args["r_hi"] = 0.15
+    save([p], tmp_path / "r.npz")
+    (q,) = load(tmp_path / "r.npz")
+    assert q.args["r_hi"] == 0.15
+    res = build_problem(q, jit=False).solve(**q.solve_kwargs())
+    assert np.linalg.norm(np.subtract(*res.robots[-1, :, :2])) <= 0.155
+
+
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory):
     d = tmp_path_factory.mktemp("jitcache")

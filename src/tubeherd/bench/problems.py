@@ -157,8 +157,9 @@ def _capture(kind: str, names: Sequence[str], args: tuple, kwargs: dict) -> dict
                 out[k] = {n: float(x) for n, x in v.items()}
         elif isinstance(v, (bool, np.bool_)):
             out[k] = bool(v)
-        elif k in ("r_t", "alpha_theta"):
-            out[k] = float(v)
+        elif k in ("r_t", "alpha_theta", "r_hi"):
+            if v is not None:
+                out[k] = float(v)
         elif k == "shift":
             if v is not None:
                 out[k] = int(v)

@@ -316,3 +316,33 @@ def max_object_radius(
         if -res.fun > best_r:
             best_r, best_d = float(-res.fun), float(res.x)
     return best_r, best_d
+
+
+def max_robot_distance(
+    r_t: float,
+    tube_length: float,
+    m: int,
+    r_e: float,
+    d_min: float,
+    d_max: float,
+    n_grid: int = 151,
+) -> float:
+    """The largest robot distance d in [d_min, d_max] at which an object of radius r_t
+    satisfies (4) with the tube an arc (:func:`arc_tube_markers`): beyond it the loop
+    is too flat to hold the object. The d of the largest margin of (4) when no d in the
+    range satisfies it. Grid of ``n_grid`` distances (1 mm at the default range)."""
+    hi = min(d_max, tube_length)
+    grid = np.linspace(d_min, hi, n_grid)
+    margins = np.array(
+        [
+            size_limit_margin(
+                np.array([[0.0, 0.0], [d, 0.0]]),
+                arc_tube_markers((0.0, 0.0), (d, 0.0), tube_length, m),
+                r_e,
+                r_t,
+            )
+            for d in grid
+        ]
+    )
+    ok = grid[margins > 0.0]
+    return float(ok.max()) if ok.size else float(grid[int(np.argmax(margins))])

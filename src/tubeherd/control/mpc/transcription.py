@@ -249,6 +249,8 @@ class ShootingProblem:
         parts = []
         if "d_range" not in values and "x_init" in values:
             values = {**values, "d_range": self.d_range(np.asarray(values["x_init"], float))}
+        if "r_hi" not in values:
+            values = {**values, "r_hi": self.controller.robot_distance[1]}
         for name, n in self._pblocks:
             if name not in values:
                 raise ValueError(f"parameter {name}: no value given")
@@ -302,17 +304,22 @@ class ShootingProblem:
         mid, half = (hi**2 + lo**2) / 2, (hi**2 - lo**2) / 2
         return [((ca.dot(dchi, dchi) - mid) * (c / half), -c, c)]
 
-    def distance_term(self, x: ca.SX) -> Term:
-        """F_r: how far ||chi_1 - chi_2||^2 lies outside [d_min^2, d_max^2], relative to
-        the range, squared, with the fixed weight ALPHA_R. Zero inside the range; where
-        ``d_range`` has been widened to let the robots start outside it, it draws the
-        plan back in (without it the widened range let the distance ratchet up, solve
-        after solve, until the object slipped out of a straight tube)."""
+    def distance_term(self, x: ca.SX, terminal: bool = False) -> Term:
+        """F_r: how far ||chi_1 - chi_2||^2 lies outside [d_min^2, hi^2], relative to
+        [d_min^2, d_max^2], squared, with the fixed weight ALPHA_R. hi is d_max, and at
+        the last stage (``terminal``) the parameter ``r_hi`` (d_max unless a solve gives
+        a lower one: the transport's, where the loop still holds the object). Zero
+        inside the range; where ``d_range`` has been widened to let the robots start
+        outside it, it draws the plan back in (without it the widened range let the
+        distance ratchet up, solve after solve, until the object slipped out of a
+        straight tube). r_hi at every stage took fatrop 51-73 iterations from robots
+        5-50 mm beyond it, against 31-38 at the last stage alone (25-27 without)."""
         d_lo, d_hi = self.controller.robot_distance
         L = self.layout
         dchi = x[L.chi(1)] - x[L.chi(2)]
         s = ca.dot(dchi, dchi)
-        excess = ca.fmax(0.0, s - d_hi**2) + ca.fmax(0.0, d_lo**2 - s)
+        hi = self._r_hi[0] if terminal else d_hi
+        excess = ca.fmax(0.0, s - hi**2) + ca.fmax(0.0, d_lo**2 - s)
         return Term("F_r", self._weights_sym["F_r"], excess / (d_hi**2 - d_lo**2))
 
     def wall_residuals(self, discs: Sequence[tuple[ca.SX, Any]]) -> ca.SX:
@@ -381,6 +388,7 @@ class ShootingProblem:
         self._J = J
         self._Q_u = Q_u
         self._d_range = self.param("d_range", 2)
+        self._r_hi = self.param("r_hi", 1)
         weights = {**weights, "F_r": ca.SX(ALPHA_R)}
         self._weights_sym = weights
         N, nu, nx = self.N, self.n_u, self.nx
@@ -439,7 +447,7 @@ class ShootingProblem:
             terms = [self.input_term(U[k])] if k < N else []
             if k >= 1:
                 terms += self.state_terms(X[k], U[k][N_COMMANDS:] if k < N and self.n_z else None)
-                terms.append(self.distance_term(X[k]))
+                terms.append(self.distance_term(X[k], terminal=k == N))
             for t in terms:
                 value = ca.sumsqr(t.residual) - t.offset
                 raw[t.name] = raw[t.name] + value

@@ -25,6 +25,7 @@ import numpy as np
 
 from tubeherd.core import Observation, Rect
 from tubeherd.model.geometry import minimum_enclosing_circle
+from tubeherd.model.kinematics import arc_tube_markers
 from tubeherd.planning.grid import clearance, distance_to_convex
 
 if TYPE_CHECKING:
@@ -125,8 +126,12 @@ def plan_draw(
     would slide past them. It
     closes to ``grip``, d_min from the other robot, and drives ``length`` along d (less
     where the robots or the object would come within 1 cm of something else, or the
-    tube's bight, which sweeps up to half the tube's slack ahead of the robots and as
-    far to either side, within 1.5 cm; but not under half of it)."""
+    tube's bight, within 1.5 cm: a band up to half the tube's slack ahead of the
+    robots and as far to either side, and the arc of the tube's length over the robots
+    at ``grip``, both swept along d; but not under half of it). The band alone fell
+    2 cm short of the arc's 0.108 m at d_min = 0.12 m, and a tube met an obstacle in a
+    standard run; the arc alone is narrower than the band, and let a draw start whose
+    tube swung into an obstacle."""
     p_t, r_t = minimum_enclosing_circle(outline)
     d = draw_direction(p_t, r_t, arena, obstacles, reach)
     if d is None:
@@ -150,16 +155,23 @@ def plan_draw(
             break
     else:
         return None
-    # the tube's bight sweeps ahead of the robots, up to half its slack, and as wide
+    # the tube's bight sweeps ahead of the robots: up to half its slack ahead and as far
+    # to either side, and the arc of its length over the robots at grip (which rises
+    # further, 0.108 m at d_min = 0.12 m)
     slack = max(tube_length - d_min, 0.0)
     half = 0.5 * d_min + 0.25 * slack
+    bight = arc_tube_markers(grip[0], grip[1], tube_length, 24)
+    if (bight.mean(axis=0) - grip.mean(axis=0)) @ d < 0:
+        bight = arc_tube_markers(grip[0], grip[1], tube_length, 24, side=-1)
     for L in np.arange(length, 0.5 * length - 1e-9, -0.02):
         end = grip + L * d
         robots = [_path(grip[i], end[i]) for i in range(2)]
         carried = _path(p_t, p_t + L * d)
         k = np.arange(0.0, L + 0.5 * slack + 1e-9, 0.01)[:, None, None]
         a = np.linspace(-half, half, 7)[None, :, None]
-        tube = grip.mean(axis=0) + (k * d + a * n).reshape(-1, 2)
+        band = grip.mean(axis=0) + (k * d + a * n).reshape(-1, 2)
+        k = np.arange(0.0, L + 1e-9, 0.01)[:, None, None]
+        tube = np.vstack([band, (bight[None, :, :] + k * d).reshape(-1, 2)])
         if (
             all(_clear(q, arena, obstacles, room) for q in robots)
             and _clear(carried, arena, obstacles, r_t + _ROOM)

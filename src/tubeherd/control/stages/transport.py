@@ -34,7 +34,7 @@ from tubeherd.control.mpc.transcription import (
 from tubeherd.core import Command, Observation, Rect, Stage
 from tubeherd.model.estimation import object_prior
 from tubeherd.model.geometry import convex_hull, point_polygon_distance
-from tubeherd.model.kinematics import R_R, relative_orientation
+from tubeherd.model.kinematics import R_R, max_robot_distance, relative_orientation
 from tubeherd.planning.guidance import Guide, Progress, disc_polygon
 from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
 
@@ -161,6 +161,7 @@ class TransportProblem(ShootingProblem):
         weights: dict[str, float] | None = None,
         warm: MPCResult | None = None,
         shift: int | None = None,
+        r_hi: float | None = None,
     ) -> MPCResult:
         """Solve problem (22) from the measured state.
 
@@ -182,6 +183,9 @@ class TransportProblem(ShootingProblem):
             Overrides of ``alpha_u``, ``alpha_d``, ``alpha_o``.
         warm, shift
             Warm start as for the enveloping problem.
+        r_hi : float, optional
+            The upper end of F_r at the horizon's last stage (default d_max of (22d);
+            see :meth:`ShootingProblem.distance_term`): the loop distance.
 
         Returns
         -------
@@ -203,6 +207,8 @@ class TransportProblem(ShootingProblem):
             **self.weight_values(self.settings, self.weight_names, weights),
             **self.avoidance.values(obstacles),
         }
+        if r_hi is not None:
+            values["r_hi"] = float(r_hi)
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         stride = self.nx + self.n_u
         r_t = float(r_t)
@@ -277,6 +283,7 @@ class TransportController(MPCController):
         self._planned_at = -np.inf
         self._escape: tuple[float, np.ndarray, np.ndarray] | None = None  # (until, point, from)
         self._failed: list[np.ndarray] = []  # escape points the object was not drawn toward
+        self._loop_d: dict[float, float] = {}  # loop_distance by r_t (mm)
 
     def reset(self) -> None:
         super().reset()
@@ -290,6 +297,20 @@ class TransportController(MPCController):
 
     def summary(self) -> dict[str, Any]:
         return {"deadlocks": list(self.deadlocks)}
+
+    def loop_distance(self, r_t: float) -> float:
+        """The robots' largest distance at which the loop holds the object: where (4)
+        still holds for r_t with the tube an arc (:func:`max_robot_distance`); further
+        apart the loop is too flat (16 of the 23 escapes of a standard sweep came with
+        the robots beyond it). F_r ends every plan inside it. Cached by r_t to the
+        millimetre (rounded up)."""
+        key = float(np.ceil(r_t * 1000.0) / 1000.0)
+        if key not in self._loop_d:
+            c, sc = tightened(self.scenario.controller), self.scenario
+            self._loop_d[key] = max_robot_distance(
+                key, sc.tube.length, sc.tube.markers, sc.robots.radius, *c.robot_distance
+            )
+        return self._loop_d[key]
 
     def _turn_room(self) -> float:
         """The clearance the transport system needs to turn about the object, m."""
@@ -474,6 +495,7 @@ class TransportController(MPCController):
                     weights={**(weights or {}), **walls_off} or None,
                     warm=self._plan,
                     shift=self._plan_index,
+                    r_hi=self.loop_distance(r_t) if self.guidance.enabled else None,
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)
