@@ -232,6 +232,10 @@ class RigPlant:
                 self._cv.wait(0.05)
             if self._fault is not None:
                 raise self._fault
+            if k + 1 not in self._obs:
+                # the runner fell more than 64 periods behind the clock (the frames kept):
+                # it goes on from the newest frame, not from one already dropped
+                k = max(self._obs) - 1
             self._k = k + 1
             return self._obs[k + 1]
 
