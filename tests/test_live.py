@@ -116,11 +116,15 @@ def test_live_demo_delivers_on_loopback_like_the_simulated_run(tmp_path):
     assert rc == 0 and s["success"] and s["outcome"] == "delivered", s["reason"]
     assert all(end["objects_in_receptacle"]), "the stand-in's world has the object delivered"
     assert s["ground_truth"] is False
-    # the bench holds them to 20 %; here half, and 10 periods more: with the machine
-    # loaded (a sweep beside the suite's 2 workers) late answers added 1.5 s to the
-    # demo's 2.25 s enveloping on a clean clone (2026-12-17)
+    # The bench holds them to 20 %. Here each stage takes from half to twice the
+    # simulated run's time, plus 10 periods: 1-4 answers a run come a period late, and
+    # the robots then follow the previous plan. On a quiet machine (2026-12-17) 11 runs
+    # took 7.65-8.7 s of transport against 7.5 s, and 2 took 11.25 s (CI's as well);
+    # with a sweep beside the suite's 2 workers, late answers added 1.5 s to the
+    # demo's 2.25 s enveloping.
     for stage in ("envelop_s", "transport_s"):
-        assert s["times"][stage] == pytest.approx(sim_run["times"][stage], rel=0.5, abs=1.5), stage
+        t_sim = sim_run["times"][stage]
+        assert 0.5 * t_sim - 1.5 <= s["times"][stage] <= 2.0 * t_sim + 1.5, (stage, t_sim)
     lv = s["live"]
     assert lv["periods"] >= s["times"]["total_s"] / 0.15 - 2
     assert lv["missed_periods"] <= 0.05 * lv["periods"]
