@@ -453,10 +453,9 @@ class EnvelopingController(MPCController):
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """The approach direction u and point A of least cost (see the class docstring);
         when none has room as configured, the first of the relaxations of ``SLIDE`` and of
-        the footprint (2 cm smaller; a draw's approach also 4 cm) that gives one. Over
-        these levels, approach points with a clear way to the object (:meth:`_clear_way`)
-        first, then any. ``only``: that direction alone, with no test of room for the
-        robots beside the object (a draw's approach)."""
+        the footprint (2 cm smaller; a draw's approach also 4 cm) that gives one.
+        ``only``: that direction alone, with no test of room for the robots beside the
+        object (a draw's approach)."""
         g = self.guidance
         arena = inner_arena(self.scenario)
         scene = self.guide.clearance_map(arena, obs.obstacles)
@@ -470,15 +469,12 @@ class EnvelopingController(MPCController):
         for k in (1,) if only is None else (1, 2):
             if g.footprint_envelop - 0.02 * k >= self.guide.min_footprint - 1e-9:
                 levels.append((g.footprint_envelop - 0.02 * k, self.SLIDE))
-        trees = {}
-        for sight, (footprint, slide) in [(x, y) for x in (True, False) for y in levels]:
-            if footprint not in trees:
-                trees[footprint] = blocked.tree(p_v, footprint, within=0.3)
-            tree = trees[footprint]
+        for footprint, slide in levels:
+            tree = blocked.tree(p_v, footprint, within=0.3)
             if tree is None:
                 continue
             best = self._best_approach(
-                obs, scene, blocked, tree[0], p_t, r_t, footprint, slide, to_goal, only, sight
+                obs, scene, blocked, tree[0], p_t, r_t, footprint, slide, to_goal, only
             )
             if best is not None:
                 u, A = best
@@ -488,7 +484,7 @@ class EnvelopingController(MPCController):
         return None
 
     def _best_approach(
-        self, obs, scene, blocked, cost_map, p_t, r_t, footprint, slide, to_goal, only, sight
+        self, obs, scene, blocked, cost_map, p_t, r_t, footprint, slide, to_goal, only
     ):  # noqa: ANN001
         """The direction of least cost among those with room at one level of the search;
         per direction, the first approach point of ``slide`` with room."""
@@ -511,11 +507,7 @@ class EnvelopingController(MPCController):
             for k in slide:
                 A = p_t - u * (r_t + k * g.approach_distance)
                 c = cost_map[blocked.cell(A)]
-                if (
-                    blocked.clearance_at(A) >= footprint - 0.02
-                    and np.isfinite(c)
-                    and (not sight or self._clear_way(obs, A, u, p_t, r_t, half))
-                ):
+                if blocked.clearance_at(A) >= footprint - 0.02 and np.isfinite(c):
                     break
             else:
                 continue
@@ -527,30 +519,6 @@ class EnvelopingController(MPCController):
             if best is None or cost < best[0]:
                 best = (cost, u, A)
         return None if best is None else best[1:]
-
-    def _clear_way(
-        self,
-        obs: Observation,
-        A: np.ndarray,
-        u: np.ndarray,
-        p_t: np.ndarray,
-        r_t: float,
-        half: float,
-    ) -> bool:
-        """Whether the paper's MPC has a straight way from A to the object: the band from
-        A to the object's near side, ``half`` either side of the line A -> p_t (the
-        robots' tracks), holds no obstacle, and the robots' rims keep 5 mm from the walls
-        and the obstacles along its edges. Without it, approach points slid behind an
-        obstacle (or with one between A and the object) dead-locked the enveloping."""
-        n = np.array([-u[1], u[0]])
-        length = float((p_t - u * (r_t + 0.01) - A) @ u)
-        if length <= 0.0:
-            return True
-        s = np.arange(0.0, length + 1e-9, 0.01)
-        o = np.linspace(-half, half, max(3, int(np.ceil(2 * half / 0.01)) + 1))
-        pts = A + s[:, None, None] * u + o[None, :, None] * n
-        c = clearance(pts.reshape(-1, 2), obs.arena, obs.obstacles).reshape(len(s), len(o))
-        return bool(c[:, [0, -1]].min() >= self.scenario.robots.radius + 0.005 and c.min() >= 0.01)
 
     # -------------------------------------------------------------- the draw
 
