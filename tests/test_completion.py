@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tubeherd.control.stages.envelop import ENCLOSED_DEPTH, enclosed
+from tubeherd.control.stages.envelop import ENCLOSED_DEPTH, MOUTH_DEPTH, enclosed, loop_depth
 from tubeherd.core import Observation, Rect
 from tubeherd.model.geometry import minimum_enclosing_circle, points_in_polygon
 from tubeherd.model.kinematics import arc_tube_markers, max_object_radius
@@ -62,6 +62,7 @@ R_MAX = max_object_radius(L, M, R_E, 0.12, 0.27)[0]
 SIZES = [0.02, 0.035, round(0.95 * R_MAX, 4)]
 PAPER = "||p_v - p_t|| and theta within their thresholds"
 LOOP = "the object inside the loop, theta within its threshold, the robots settled"
+MOUTH = "dead-locked with the object in the loop's mouth, between the robots"
 
 
 @pytest.mark.parametrize(
@@ -135,6 +136,53 @@ def test_enclosed_measures_depth_to_the_open_side_segment_inclusively():
     assert enclosed(_loop_obs(chi, wide1, [-0.3, -0.2], r_t=2.0))
     # the loop runs chi_1, q, chi_2: with chi_1 taken for chi_2 the point is outside
     assert enclosed(_loop_obs(chi, q, [0.1, -0.5], r_t=0.1))
+
+
+def test_loop_depth_is_the_signed_distance_behind_the_open_side_in_r_t():
+    """Behind the open side (inside the loop): +distance / r_t; in front of it and
+    between the robots (the middle 80 % of chi_1 chi_2): -distance / r_t; elsewhere
+    outside: -inf, as with a marker missing."""
+    chi = [[0.0, 0.0], [1.0, 0.0]]
+    q = [[0.0, -1.0], [0.5, -1.0], [1.0, -1.0]]
+    assert loop_depth(_loop_obs(chi, q, [0.5, -0.2], r_t=0.5)) == pytest.approx(0.4)
+    assert loop_depth(_loop_obs(chi, q, [0.5, 0.1], r_t=0.5)) == pytest.approx(-0.2)
+    assert loop_depth(_loop_obs(chi, q, [0.11, 0.05], r_t=0.5)) == pytest.approx(-0.1)
+    assert loop_depth(_loop_obs(chi, q, [0.09, 0.05], r_t=0.5)) == -np.inf  # beside chi_1
+    assert loop_depth(_loop_obs(chi, q, [1.5, 0.1], r_t=0.5)) == -np.inf
+    gap = np.array(q)
+    gap[1] = np.nan
+    assert loop_depth(_loop_obs(chi, gap, [0.5, -0.2], r_t=0.5)) == -np.inf
+
+
+@pytest.mark.parametrize(("y", "held"), [(0.029, True), (0.031, False)])
+def test_an_enveloping_dead_locked_with_the_object_in_the_mouth_is_complete(base, y, held):
+    """With the guidance on, an enveloping that makes no progress for deadlock_time with
+    p_t at most MOUTH_DEPTH r_t in front of the open side (r_t = 0.1: 3 cm; 2.9 cm
+    held, 3.1 cm not) is complete: the robots, blocked at the object's sides, hold it in the
+    loop's mouth. Further out, it goes back to an approach."""
+    from tubeherd.control import EnvelopingController
+
+    c = EnvelopingController(parse_scenario(base))
+    g, s = c.guidance, c.settings
+    assert g.enabled and MOUTH_DEPTH == 0.3
+    chi = np.array([[0.0, 0.0], [1.0, 0.0]])
+    q = [[0.0, -1.0], [0.5, -1.0], [1.0, -1.0]]
+    p_t = np.array([0.5, y])
+    c.phase = "envelop"
+    t, note = 0.0, ""
+    while t <= g.deadlock_time + 0.5 and not note:
+        obs = _loop_obs(chi, q, p_t, t=t, r_t=0.1)
+        _, _, note = c._target(obs, np.array([0.5, -0.05]), p_t, 0.1, 0.0)
+        assert c.done(obs) is None or t >= g.deadlock_time
+        t += 0.05
+    assert t == pytest.approx(g.deadlock_time + 0.05, abs=0.06)  # found at deadlock_time
+    c.errors = lambda obs: (0.05 + y, s.done_theta)
+    if held:
+        assert note == "dead-lock with the object in the loop's mouth"
+        assert c.done(_loop_obs(chi, q, p_t, t=t, r_t=0.1)) == MOUTH
+    else:
+        assert note == "dead-lock: back to an approach" and c.phase == "approach"
+        assert c.done(_loop_obs(chi, q, p_t, t=t, r_t=0.1)) is None
 
 
 def test_object_in_loop_is_within_r_t_of_the_loops_hull_inclusively():

@@ -43,7 +43,15 @@ from tubeherd.planning.grid import clearance
 from tubeherd.planning.guidance import Guide, Progress, disc_polygon
 from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
 
-__all__ = ["ENCLOSED_DEPTH", "FOLD", "EnvelopingController", "EnvelopingProblem"]
+__all__ = [
+    "ENCLOSED_DEPTH",
+    "FOLD",
+    "MOUTH_DEPTH",
+    "EnvelopingController",
+    "EnvelopingProblem",
+    "enclosed",
+    "loop_depth",
+]
 
 #: The tube has folded onto the open side when its middle marker lies this far on it, m.
 FOLD = 0.02
@@ -53,6 +61,11 @@ FOLD = 0.02
 #: standard suite), and their equilibrium of (9) and (15) holds at 0.18-0.24 r_t just
 #: outside its 2 cm: half r_t left 16 of them stalled there for 10-110 s.
 ENCLOSED_DEPTH = 0.15
+
+#: An enveloping dead-locked with p_t at most this many r_t in front of the open side,
+#: between the robots (:func:`loop_depth`), is complete: the robots, blocked by walls or
+#: obstacles at the object's sides, hold it in the loop's mouth.
+MOUTH_DEPTH = 0.3
 
 
 class EnvelopingProblem(ShootingProblem):
@@ -288,20 +301,28 @@ class EnvelopingProblem(ShootingProblem):
         )
 
 
-def enclosed(obs: Observation) -> bool:
-    """Whether the tube's loop holds the object: its centre p_t lies inside the loop
-    {chi_1, q_1..q_m, chi_2} (closed across the open side) and at least
-    ``ENCLOSED_DEPTH`` r_t behind the open side, the segment chi_1 chi_2 (a part of the
-    object may still reach past it, as at the paper's completion for large objects)."""
+def loop_depth(obs: Observation) -> float:
+    """How far p_t lies behind the open side (the segment chi_1 chi_2), in r_t: positive
+    inside the loop {chi_1, q_1..q_m, chi_2} (closed across the open side), negative
+    outside it; -inf when a marker is missing or p_t is not between the robots (its
+    projection on chi_1 chi_2 off the segment's middle 80 %) and outside the loop."""
     if not np.all(np.isfinite(obs.markers)):
-        return False
+        return -np.inf
     p_t, r_t = object_circle(obs)
     loop = np.vstack([obs.chi[0], obs.markers, obs.chi[1]])
-    if not points_in_polygon(p_t, loop)[0]:
-        return False
     a, b = obs.chi
-    t = np.clip((p_t - a) @ (b - a) / max(float((b - a) @ (b - a)), 1e-18), 0.0, 1.0)
-    return bool(np.linalg.norm(p_t - (a + t * (b - a))) >= ENCLOSED_DEPTH * r_t)
+    t = float((p_t - a) @ (b - a) / max(float((b - a) @ (b - a)), 1e-18))
+    depth = float(np.linalg.norm(p_t - (a + np.clip(t, 0.0, 1.0) * (b - a)))) / r_t
+    if points_in_polygon(p_t, loop)[0]:
+        return depth
+    return -depth if 0.1 <= t <= 0.9 else -np.inf
+
+
+def enclosed(obs: Observation) -> bool:
+    """Whether the tube's loop holds the object: p_t at least ``ENCLOSED_DEPTH`` r_t
+    behind the open side (:func:`loop_depth`; a part of the object may still reach past
+    it, as at the paper's completion for large objects)."""
+    return loop_depth(obs) >= ENCLOSED_DEPTH
 
 
 class EnvelopingController(MPCController):
@@ -368,6 +389,7 @@ class EnvelopingController(MPCController):
         self._draw_since = 0.0
         self._drawer: Drawer | None = None
         self._draw_tries = 0
+        self._mouth = False  # dead-locked with the object in the loop's mouth
 
     def reset(self) -> None:
         super().reset()
@@ -385,7 +407,12 @@ class EnvelopingController(MPCController):
         paper's test), or (``done_in_loop``) p_t inside the loop, ``ENCLOSED_DEPTH`` r_t
         behind the open side (:func:`enclosed`), theta within its threshold and the
         robots settled: an
-        equilibrium of (9) and (15) can hold p_v more than ``done_distance`` from p_t.
+        equilibrium of (9) and (15) can hold p_v more than ``done_distance`` from p_t;
+        or (with the guidance) a dead-lock of the enveloping with p_t at most
+        ``MOUTH_DEPTH`` r_t in front of the open side, between the robots, and theta
+        within its threshold: the robots, blocked at the object's sides by walls or
+        obstacles (an object in a corner), hold it in the loop's mouth, and the
+        transport draws it out.
         Not while a draw is pending or running; and an enveloping complete with the
         open side facing a wall within ``draw_reach`` starts a draw instead (the
         transport could only drag the object along the wall)."""
@@ -400,6 +427,8 @@ class EnvelopingController(MPCController):
         reason = None
         if distance <= s.done_distance and theta <= s.done_theta:
             reason = "||p_v - p_t|| and theta within their thresholds"
+        elif self._mouth and theta <= s.done_theta:
+            reason = "dead-locked with the object in the loop's mouth, between the robots"
         elif s.done_in_loop and obs.t - self._poses[0][0] >= s.settle_time - 1e-9:
             moved = max(float(np.linalg.norm(c - obs.chi, axis=1).max()) for _, c in self._poses)
             if moved < s.settle_motion and theta <= s.done_theta and enclosed(obs):
@@ -664,6 +693,9 @@ class EnvelopingController(MPCController):
         if self._draw_d is None and self.progress.update(obs.t, float(np.linalg.norm(p_v - p_t))):
             self.deadlocks.append({"t": obs.t, "phase": "envelop"})
             self.progress.reset()
+            if g.enabled and loop_depth(obs) >= -MOUTH_DEPTH:
+                self._mouth = True
+                return p_t, s.object_margin, "dead-lock with the object in the loop's mouth"
             if self._u is not None:
                 self._bad.append(self._u)
             self.phase, self._approach = "approach", None
