@@ -154,12 +154,15 @@ def test_loop_depth_is_the_signed_distance_behind_the_open_side_in_r_t():
     assert loop_depth(_loop_obs(chi, gap, [0.5, -0.2], r_t=0.5)) == -np.inf
 
 
-@pytest.mark.parametrize(("y", "held"), [(0.029, True), (0.031, False)])
-def test_an_enveloping_dead_locked_with_the_object_in_the_mouth_is_complete(base, y, held):
+@pytest.mark.parametrize(
+    ("y", "turned", "held"), [(0.029, 0.0, True), (0.031, 0.0, False), (0.029, 1.01, False)]
+)
+def test_an_enveloping_dead_locked_with_the_object_in_the_mouth_is_complete(base, y, turned, held):
     """With the guidance on, an enveloping that makes no progress for deadlock_time with
     p_t at most MOUTH_DEPTH r_t in front of the open side (r_t = 0.1: 3 cm; 2.9 cm
-    held, 3.1 cm not) is complete: the robots, blocked at the object's sides, hold it in the
-    loop's mouth. Further out, it goes back to an approach."""
+    held, 3.1 cm not) and theta within done_theta is complete: the robots, blocked at
+    the object's sides, hold it in the loop's mouth. Further out, or with theta above
+    it (``turned`` x done_theta), it goes back to an approach."""
     from tubeherd.control import EnvelopingController
 
     c = EnvelopingController(parse_scenario(base))
@@ -172,11 +175,11 @@ def test_an_enveloping_dead_locked_with_the_object_in_the_mouth_is_complete(base
     t, note = 0.0, ""
     while t <= g.deadlock_time + 0.5 and not note:
         obs = _loop_obs(chi, q, p_t, t=t, r_t=0.1)
-        _, _, note = c._target(obs, np.array([0.5, -0.05]), p_t, 0.1, 0.0)
+        _, _, note = c._target(obs, np.array([0.5, -0.05]), p_t, 0.1, turned * s.done_theta)
         assert c.done(obs) is None or t >= g.deadlock_time
         t += 0.05
     assert t == pytest.approx(g.deadlock_time + 0.05, abs=0.06)  # found at deadlock_time
-    c.errors = lambda obs: (0.05 + y, s.done_theta)
+    c.errors = lambda obs: (0.05 + y, max(turned, 1.0) * s.done_theta)
     if held:
         assert note == "dead-lock with the object in the loop's mouth"
         assert c.done(_loop_obs(chi, q, p_t, t=t, r_t=0.1)) == MOUTH

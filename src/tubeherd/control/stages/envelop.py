@@ -693,7 +693,7 @@ class EnvelopingController(MPCController):
         if self._draw_d is None and self.progress.update(obs.t, float(np.linalg.norm(p_v - p_t))):
             self.deadlocks.append({"t": obs.t, "phase": "envelop"})
             self.progress.reset()
-            if g.enabled and loop_depth(obs) >= -MOUTH_DEPTH:
+            if theta <= s.done_theta and loop_depth(obs) >= -MOUTH_DEPTH:
                 self._mouth = True
                 return p_t, s.object_margin, "dead-lock with the object in the loop's mouth"
             if self._u is not None:
