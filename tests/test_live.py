@@ -118,10 +118,10 @@ def test_live_demo_delivers_on_loopback_like_the_simulated_run(tmp_path):
     assert s["ground_truth"] is False
     # The bench holds them to 20 %. Here each stage takes from half to twice the
     # simulated run's time, plus 10 periods: 1-4 answers a run come a period late, and
-    # the robots then follow the previous plan. On a quiet machine (2026-12-17) 11 runs
-    # took 7.65-8.7 s of transport against 7.5 s, and 2 took 11.25 s (CI's as well);
-    # with a sweep beside the suite's 2 workers, late answers added 1.5 s to the
-    # demo's 2.25 s enveloping.
+    # the robots then follow the previous plan. On a quiet machine (2026-12-17) 11 of 12
+    # runs took 7.65-8.7 s of transport against 7.5 s, and 1 failed the old bound of
+    # half plus 1.5 s, as CI's did with 11.25 s; with a sweep beside the suite's 2
+    # workers, late answers added 1.5 s to the demo's 2.25 s enveloping.
     for stage in ("envelop_s", "transport_s"):
         t_sim = sim_run["times"][stage]
         assert 0.5 * t_sim - 1.5 <= s["times"][stage] <= 2.0 * t_sim + 1.5, (stage, t_sim)
