@@ -27,13 +27,17 @@ gl:
 	        --no-install-recommends $(GL_PACKAGES); \
 	else echo "make: rendering the camera needs EGL: sudo apt-get install $(GL_PACKAGES)" >&2; fi
 
-# The suite runs on TEST_WORKERS processes (pytest-xdist; 2 = the CI machine's cores).
+# The suite runs on TEST_WORKERS processes (pytest-xdist; 2 = the CI machine's cores),
+# then the realtime tests (the live stack against the wall clock) alone, so that their
+# controller and stand-in have the cores to themselves.
 TEST_WORKERS ?= 2
+TEST_ENV = MPLBACKEND=Agg OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1
 
 test: $(STAMP) gl
 	.venv/bin/ruff check src tests examples tools
 	.venv/bin/ruff format --check src tests examples tools
-	MPLBACKEND=Agg OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -q -n $(TEST_WORKERS)
+	$(TEST_ENV) $(PY) -m pytest -q -n $(TEST_WORKERS) -m "not realtime"
+	$(TEST_ENV) $(PY) -m pytest -q -m realtime
 
 # Mutation testing of the fallback chain, the supervisor, the avoidance methods and the
 # completion tests (tools/mutation.py); not part of `make test`.

@@ -23,7 +23,10 @@ from tubeherd.plants.hardware.links import UdpLink
 from tubeherd.plants.hardware.standin import StandInProcess, live_args, rehearsal_rig, spawn_live
 from tubeherd.runner import read_log
 
-pytestmark = pytest.mark.slow
+# realtime: `make test` runs these alone after the rest. Beside the other worker's tests
+# the controller's solves overran their 0.15 s period in 121 of 185 answers, and the
+# demo's transport dead-locked (a clean clone, 2026-12-17; 1-4 late answers alone).
+pytestmark = [pytest.mark.slow, pytest.mark.realtime]
 
 #: Tolerance of the stand-in's stop times on a loaded machine, s (its physics steps
 #: are 5 ms; the processes share two cores with other work).
