@@ -180,11 +180,13 @@ def test_fig8b_is_enveloped_without_contact_and_delivered(fig8b_mission):
     assert s["clearance"]["min_wall_m"] > 0
 
 
-#: The paper's controller: no route guidance, no restarts, the paper's completion test.
+#: The paper's controller: no route guidance, no restarts, the paper's completion test,
+#: no shield.
 PAPER = (
     "controller.guidance.enabled=false",
     "controller.restart=false",
     "controller.envelop.done_in_loop=false",
+    "controller.shield.margin=0",
 )
 
 

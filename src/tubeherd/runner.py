@@ -648,6 +648,7 @@ def _summary(
             "stale_stops": stats.stale_stops,
             "restarts": stats.restarts,
             "restarts_kept": stats.restarts_kept,
+            "shielded": stats.shielded,
             "iteration_limit": sum(i >= sc.controller.max_iter for i in stats.iterations),
         },
         "prediction_error": {

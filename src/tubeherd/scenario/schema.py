@@ -571,6 +571,22 @@ class EstimatorSettings(_Model):
     )
 
 
+class ShieldSettings(_Model):
+    """The shield on the robots' commands (module tubeherd.control.shield): no robot drives its rim into an obstacle."""
+
+    margin: NonNegFloat = Field(
+        0.002,
+        description="a robot whose command would bring its rim closer than this to an "
+        "obstacle (over the period and the way to stop after it), and closer than it is, "
+        "has its speed cut; 0: no shield, m",
+    )
+    deceleration: PositiveFloat = Field(
+        2.0,
+        description="the robots' deceleration taken for their way to stop (the "
+        "simulation's: 2.16), m/s^2",
+    )
+
+
 class ControllerSettings(_Model):
     """MPC settings; the defaults are the paper's (section IV-A) where it gives them."""
 
@@ -639,6 +655,7 @@ class ControllerSettings(_Model):
         "forward to the present before it is used: the robots by (1) under the commands sent "
         "since the frame, the markers and the object by the estimated Jacobian",
     )
+    shield: ShieldSettings = ShieldSettings()
     envelop: EnvelopingSettings = EnvelopingSettings()
     transport: TransportSettings = TransportSettings()
     estimator: EstimatorSettings = EstimatorSettings()

@@ -20,6 +20,8 @@ A failed solve never stops a run. The fallback chain, each case counted in
    input term stay) ("retry");
 4. else command a safe stop, all zeros ("stop").
 
+Every command then goes through the shield (:mod:`tubeherd.control.shield`).
+
 Whatever the solver, the robots are stopped while their observed poses are older than
 ``controller.stale_limit`` (a camera that lost their tags: ``Observation.age``); the
 plan is then dropped and the estimator learns nothing across the gap ("stale").
@@ -42,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from tubeherd.control.mpc.transcription import MPCResult
+from tubeherd.control.shield import shield
 from tubeherd.core import Command, Observation, Rect
 from tubeherd.model.estimation import JacobianEstimator, make_estimator
 from tubeherd.model.geometry import minimum_enclosing_circle
@@ -77,7 +80,8 @@ class SolverStats:
     that did not converge, each then handled by exactly one of ``suboptimal``,
     ``plan_fallbacks``, a retry (``retries``; ``retries_ok`` of them usable) or, when
     the retry failed too, ``safe_stops``. ``restarts`` counts the solves followed by a
-    second one from the pursuit guess, ``restarts_kept`` those whose second plan won."""
+    second one from the pursuit guess, ``restarts_kept`` those whose second plan won;
+    ``shielded`` the commands the shield changed (:mod:`tubeherd.control.shield`)."""
 
     n_solves: int = 0
     failures: int = 0
@@ -89,6 +93,7 @@ class SolverStats:
     stale_stops: int = 0
     restarts: int = 0
     restarts_kept: int = 0
+    shielded: int = 0
     solve_times: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     statuses: list[str] = field(default_factory=list)
@@ -109,6 +114,7 @@ class SolverStats:
             self.stale_stops + other.stale_stops,
             self.restarts + other.restarts,
             self.restarts_kept + other.restarts_kept,
+            self.shielded + other.shielded,
             self.solve_times + other.solve_times,
             self.iterations + other.iterations,
             self.statuses + other.statuses,
@@ -412,6 +418,8 @@ class MPCController:
         """A command ``u`` (in the labels' order) that no solve planned: a stop, or a
         recovery manoeuvre's. The plan is dropped, so the next solve starts afresh."""
         self._plan, self._plan_index = None, 0  # pragma: no mutate (no plan: no index)
+        if fallback != "stale":  # not on poses the controller no longer trusts
+            u = self._shield(u, fields)
         u = self.labels.inputs(u)  # as floats
         self.history.add(self._now, u)
         self.last = StepRecord(
@@ -425,6 +433,38 @@ class MPCController:
             **fields,
         )
         return Command(u)
+
+    def _shield(self, u: np.ndarray, fields: dict[str, Any]) -> np.ndarray:
+        """``u`` (the labels' order) through the shield (``controller.shield``), against
+        the observation of this period and the command sent before; a cut is noted in
+        ``fields["note"]`` and drops the plan, so that the next period solves from where
+        the robots are."""
+        s = self.scenario.controller.shield
+        if s.margin <= 0 or self.seen is None:
+            return u
+        sent = self.history.sent
+        previous = self.labels.inputs(sent[-1][1]) if sent else np.zeros(4)
+        out, cut = shield(
+            self.seen.robots,
+            u,
+            previous,
+            self.seen.obstacles,
+            self.scenario.robots.radius,
+            s.margin,
+            self.scenario.simulation.control_period,
+            s.deceleration,
+        )
+        if cut:
+            self.stats.shielded += 1
+            self._plan, self._plan_index = None, 0
+            said = ", ".join(
+                f"robot {i + 1} backs off the obstacle"
+                if a is None
+                else f"robot {i + 1}'s speed to {100 * a:.0f} %"
+                for i, a in cut
+            )
+            fields["note"] = "; ".join(x for x in (fields.get("note", ""), f"shield: {said}") if x)
+        return out
 
     def _solve_with_fallbacks(
         self, solve: Callable[[dict[str, float] | None], MPCResult]
@@ -485,7 +525,7 @@ class MPCController:
         """The command of this period, kept with the period's :class:`StepRecord` in
         ``last``; ``predicted`` names the plan's quantity predicted for the next
         observation ("markers" or "p_t")."""
-        u = self.labels.inputs(self._next_input(res, fallback))
+        u = self.labels.inputs(self._shield(self._next_input(res, fallback), fields))
         self.history.add(self._now, u)
         ahead = self._plan_ahead(predicted)
         self.last = StepRecord(

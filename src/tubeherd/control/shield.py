@@ -1,0 +1,118 @@
+"""A safety filter on the robots' commands: no robot drives its own rim into an
+obstacle.
+
+The MPC keeps the robots off the obstacles through the soft bump (20) of the
+max-margin distance, and an iterate stopped at the iteration limit, or a plan followed
+after a failed solve, can still drive a robot into an obstacle. Before each command is
+sent, each robot's way under it is predicted by (1): over the control period, its
+speed going from the previous command's to the new one no faster than
+``deceleration`` allows when it slows, then the way it needs to stop at that
+deceleration (in the simulation, 5.2 mm from 0.15 m/s: 2.16 m/s^2). When that way
+brings the robot's rim closer than ``margin`` to an obstacle, and closer than it is
+now, its speed v is cut to the largest share (of ``SHARES``) that does not, its turn
+rate w kept. Turning in place never moves a round robot, so a share always exists
+when the robot is not running on from the previous command. A robot already within the
+margin that stands (the tube's pull drags a stopped robot at a few mm/s) or whose
+command closes the gap backs off at ``BACK_OFF``, forward or back, whichever opens it
+more.
+
+The walls are left to the MPC's bounds (7d) and (22c), which keep the robots'
+centres ``controller.wall_margin`` inside them at every step of the plan.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from tubeherd.planning.grid import distance_to_convex
+
+__all__ = ["BACK_OFF", "SHARES", "shield", "way"]
+
+#: The shares of a robot's commanded speed tried, largest first.
+SHARES = (1.0, 0.5, 0.25, 0.0)
+
+#: The speed at which a robot within the margin backs off the obstacle, m/s.
+BACK_OFF = 0.02
+
+#: Instants per control period at which a robot's predicted way is tested.
+SAMPLES = 6
+
+
+def way(
+    pose: np.ndarray, v0: float, v: float, w: float, dt: float, deceleration: float
+) -> np.ndarray:
+    """The robot's positions (k, 2) under (1) over one period of the input [v, w], its
+    speed starting from ``v0`` (slowing at ``deceleration`` at most), then until it
+    has stopped at ``deceleration``."""
+    x, y, heading = (float(c) for c in pose)
+    h = dt / SAMPLES
+    points, speed, t = [], float(v0), 0.0
+    while True:
+        if t < dt - 1e-12:
+            target = v  # the command's period
+        elif speed == 0.0:
+            break
+        else:
+            target = 0.0  # then the stop
+        if abs(target) < abs(speed) or target * speed < 0:  # slowing (or reversing)
+            dv = min(deceleration * h, abs(speed - target))
+            before, speed = speed, speed - np.sign(speed - target) * dv
+            ramp = dv / deceleration  # the speed is linear in time until it is reached
+            ds = 0.5 * (before + speed) * ramp + speed * (h - ramp)
+        else:
+            speed = target  # speeding up is taken as at once: the longer way
+            ds = speed * h
+        heading += w * h if t < dt else 0.0
+        x, y = x + ds * np.cos(heading), y + ds * np.sin(heading)
+        points.append((x, y))
+        t += h
+    return np.array(points)
+
+
+def shield(
+    robots: np.ndarray,
+    u: np.ndarray,
+    previous: np.ndarray,
+    obstacles: Sequence[np.ndarray],
+    radius: float,
+    margin: float,
+    dt: float,
+    deceleration: float,
+) -> tuple[np.ndarray, list[tuple[int, float]]]:
+    """The command ``u`` = [v1, w1, v2, w2] for the robots at ``robots`` (2, 3), sent
+    after ``previous`` (the last command, [v1, w1, v2, w2]), each robot's v cut as the
+    module says; and the (robot index, share) of those cut (share None: backing off)."""
+    out = np.array(u, dtype=float).reshape(4)
+    pieces = [np.asarray(p, dtype=float) for p in obstacles]
+    if not pieces:
+        return out, []
+
+    def rim(points: np.ndarray) -> float:
+        return min(float(distance_to_convex(points, p).min()) for p in pieces) - radius
+
+    cut: list[tuple[int, float | None]] = []
+    for i, pose in enumerate(np.asarray(robots, dtype=float)):
+        v, w, v0 = out[2 * i], out[2 * i + 1], float(previous[2 * i])
+        now = rim(pose[None, :2])
+        if now < margin:
+            # within the margin, standing (the tube may drag it) or closing the gap:
+            # back off
+            ways = {x: rim(way(pose, v0, x, w, dt, deceleration)) for x in (v, BACK_OFF, -BACK_OFF)}
+            best = max((BACK_OFF, -BACK_OFF), key=ways.__getitem__)
+            closing = ways[v] < now - 1e-9 or (v == 0.0 and v0 == 0.0)
+            if closing and ways[best] > now:
+                out[2 * i] = best
+                cut.append((i, None))
+                continue
+        if v == 0.0 and v0 == 0.0:
+            continue
+        floor = min(margin, now) - 1e-9
+        for share in SHARES:
+            if rim(way(pose, v0, share * v, w, dt, deceleration)) >= floor:
+                break
+        if share < 1.0:
+            out[2 * i] = share * v
+            cut.append((i, share))
+    return out, cut

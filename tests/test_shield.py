@@ -1,0 +1,148 @@
+"""The shield on the robots' commands (tubeherd.control.shield): analytic cases of (1)
+and, in MuJoCo, robots driven at a wall and an obstacle that stop short of them."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from tubeherd.control import EnvelopingController
+from tubeherd.control.shield import BACK_OFF, shield, way
+from tubeherd.core import Observation
+from tubeherd.plants.sim import World
+from tubeherd.scenario import parse_scenario
+
+from .test_fallbacks import Script, _result
+
+R_E, DT, MARGIN, DECEL = 0.04, 0.15, 0.002, 2.0
+#: a square obstacle whose west side is the line x = 1
+BOX = (np.array([[1.0, 0.8], [1.2, 0.8], [1.2, 1.2], [1.0, 1.2]]),)
+STILL = np.zeros(4)
+
+
+def _at(gap: float, heading: float) -> np.ndarray:
+    """Robot 1 with its rim ``gap`` west of the box, robot 2 far from everything."""
+    return np.array([[1.0 - R_E - gap, 1.0, heading], [0.5, 0.5, 0.0]])
+
+
+def test_the_way_is_the_period_at_the_command_then_the_stop():
+    # From standstill at v for dt, then to a stop at DECEL: v dt + v^2 / (2 DECEL).
+    for v in (0.15, -0.1, 0.04):
+        end = way(np.array([0.0, 0.0, 0.0]), 0.0, v, 0.0, DT, DECEL)[-1]
+        np.testing.assert_allclose(end, [v * DT + math.copysign(v * v / (2 * DECEL), v), 0.0])
+    # From 0.15 m/s commanded to stop: the stopping way alone, 5.6 mm.
+    end = way(np.array([0.0, 0.0, 0.0]), 0.15, 0.0, 0.0, DT, DECEL)[-1]
+    np.testing.assert_allclose(end, [0.15**2 / (2 * DECEL), 0.0])
+
+
+@pytest.mark.parametrize(
+    ("gap", "share"),
+    [
+        # from standstill at v = 0.15: the way v dt + v^2 / (2 DECEL) is 2.81 cm in
+        # full, 1.27 cm at half, 0.60 cm at a quarter; the largest share whose way
+        # keeps the rim 2 mm from the box
+        (0.035, 1.0),  # 3.5 - 2.81 = 0.69 cm
+        (0.02, 0.5),  # 2 - 1.27 = 0.73 cm (in full: -0.81 cm)
+        (0.01, 0.25),  # 1 - 0.60 = 0.40 cm (at half: -0.27 cm)
+        (0.007, 0.0),  # 0.7 - 0.60 = 0.10 cm < 2 mm: no share keeps it
+    ],
+)
+def test_the_speed_toward_an_obstacle_is_cut_to_the_largest_share_that_keeps_the_margin(gap, share):
+    u = np.array([0.15, 0.3, 0.1, 0.0])
+    out, cut = shield(_at(gap, 0.0), u, STILL, BOX, R_E, MARGIN, DT, DECEL)
+    assert out[0] == pytest.approx(share * 0.15, abs=1e-12)
+    np.testing.assert_array_equal(out[1:], u[1:])  # w and the other robot untouched
+    assert cut == ([] if share == 1.0 else [(0, share)])
+
+
+def test_a_robot_running_on_is_stopped_earlier():
+    # Its rim 1.5 cm off the box. From standstill, the half share's way is 1.27 cm and
+    # keeps 2.3 mm. At 0.15 m/s already, the robot first slows from 0.15 to 0.075 over
+    # 37.5 ms: 1.41 cm, 0.9 mm left; a quarter's way is 0.91 cm.
+    u = np.array([0.15, 0.0, 0.0, 0.0])
+    assert shield(_at(0.015, 0.0), u, STILL, BOX, R_E, MARGIN, DT, DECEL)[1] == [(0, 0.5)]
+    assert shield(_at(0.015, 0.0), u, u, BOX, R_E, MARGIN, DT, DECEL)[1] == [(0, 0.25)]
+
+
+def test_backing_into_an_obstacle_is_cut_like_driving_into_it():
+    u = np.array([-0.15, 0.0, 0.0, 0.0])
+    out, cut = shield(_at(0.02, math.pi), u, STILL, BOX, R_E, MARGIN, DT, DECEL)
+    assert out[0] == pytest.approx(-0.075) and cut == [(0, 0.5)]
+
+
+@pytest.mark.parametrize(
+    "heading",
+    [math.pi, math.pi / 2],  # straight away from the box; along its side
+)
+def test_a_robot_within_the_margin_may_move_where_it_gets_no_closer(heading):
+    # Its rim 1 mm from the box, inside the margin: away or along the side is allowed.
+    u = np.array([0.15, 0.0, 0.0, 0.0])
+    out, cut = shield(_at(0.001, heading), u, STILL, BOX, R_E, MARGIN, DT, DECEL)
+    np.testing.assert_array_equal(out, u)
+    assert cut == []
+
+
+@pytest.mark.parametrize(
+    ("heading", "v", "backs"),
+    [
+        (0.0, 0.0, -BACK_OFF),  # standing, facing the box: back
+        (math.pi, 0.0, BACK_OFF),  # standing, its back to the box: forward
+        (0.0, 0.1, -BACK_OFF),  # driving into it
+    ],
+)
+def test_a_robot_within_the_margin_that_stands_or_closes_in_backs_off(heading, v, backs):
+    # Its rim 1 mm from the box (the tube's pull drags a stopped robot).
+    u = np.array([v, 0.2, 0.0, 0.0])
+    out, cut = shield(_at(0.001, heading), u, STILL, BOX, R_E, MARGIN, DT, DECEL)
+    np.testing.assert_array_equal(out, [backs, 0.2, 0.0, 0.0])
+    assert cut == [(0, None)]
+
+
+def test_robots_driven_at_an_obstacle_through_the_shield_stop_short_of_it(base):
+    # Both robots face a box 0.2 m west of them (the tube bulges behind them) and are
+    # commanded full speed at it for 3 s; without the shield they stall on it.
+    base["robots"]["initial"] = [[0.60, 0.40, math.pi], [0.60, 0.20, math.pi]]
+    base["objects"][0]["pose"] = [1.2, 0.4, 0.0]
+    base["obstacles"] = [{"type": "box", "center": [0.26, 0.3], "size": [0.2, 0.5]}]
+    contact = False
+    with World(parse_scenario(base)) as world:
+        obs, u = world.reset(0), np.zeros(4)
+        for _ in range(20):
+            u, _ = shield(
+                obs.robots, [0.15, 0.0, 0.15, 0.0], u, obs.obstacles, R_E, MARGIN, DT, DECEL
+            )
+            obs = world.step(u)
+            contact |= world.truth().contacts["robot_obstacle"]
+    gaps = obs.robots[:, 0] - R_E - 0.36
+    assert not contact
+    # short of it by more than the margin (the simulation's robots stop at 2.16 m/s^2,
+    # the shield takes 2.0), and by less than a quarter share's way (0.60 cm) more
+    assert np.all(gaps > MARGIN) and np.all(gaps < MARGIN + 0.006)
+
+
+@pytest.mark.parametrize(("margin", "share"), [(MARGIN, 0.25), (0.0, 1.0)])
+def test_the_controllers_commands_go_through_the_shield(base, margin, share):
+    # A plan at 0.15 m/s for both robots; a box 1 cm ahead of robot 1's rim. From
+    # standstill, a quarter's way (0.60 cm) is the largest that keeps 2 mm. Margin 0:
+    # no shield, the plan as it is.
+    base["controller"] = {"shield": {"margin": margin}}
+    c = EnvelopingController(parse_scenario(base))
+    robots = np.array(c.scenario.robots.initial, dtype=float)  # (0.8, 0.2) and (0.6, 0.2), +y
+    box = np.array([[0.77, 0.25], [0.83, 0.25], [0.83, 0.3], [0.77, 0.3]])
+    q = np.array([[0.75, 0.17], [0.70, 0.16], [0.65, 0.17]])
+    sq = np.array([[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]) + [0.7, 0.45]
+    obs = Observation(
+        0.0, robots, q, (sq,), (box,), c.scenario.receptacle.rect, c.scenario.arena.rect
+    )
+    plan = replace(_result(0, True), inputs=np.tile([0.15, 0.0, 0.15, 0.0], (30, 1)))
+    script = Script(plan, plan)
+    c.problem.solve = script
+    u = np.asarray(c.step(obs))
+    np.testing.assert_allclose(u, [share * 0.15, 0.0, 0.15, 0.0])
+    assert c.stats.shielded == (share < 1.0)
+    assert ("shield: robot 1's speed to 25 %" in c.last.note) == (share < 1.0)
+    c.step(obs)  # the plan dropped after a cut: the next period solves again
+    assert len(script.calls) == (2 if share < 1.0 else 1)
