@@ -18,7 +18,10 @@ A failed solve never stops a run. The fallback chain, each case counted in
 3. else re-solve without the lower-weight task terms (the paper's remark on
    infeasibility: F_d and F_theta are dropped, the safety terms F_t and F_o and the
    input term stay) ("retry");
-4. else command a safe stop, all zeros ("stop").
+4. else command a safe stop, all zeros ("stop"), held until the next solve of the
+   cadence, N_s periods on, and twice as long with each stop in a row, up to 4 N_s
+   (re-solving each period from where the robots stand repeats the failure: a
+   transport wedged among obstacles spent 1,294 periods failing twice each).
 
 Every command then goes through the shield (:mod:`tubeherd.control.shield`).
 
@@ -344,6 +347,8 @@ class MPCController:
         self._prev: Observation | None = None
         self._prev_points: np.ndarray | None = None
         self._attempts: list[SolveRecord] = []
+        self._hold = 0  # periods the robots stay stopped after a safe stop
+        self._stops = 0  # safe stops in a row
         self.labels = Labels()
         self.history = CommandHistory()
         self._now = 0.0
@@ -360,6 +365,7 @@ class MPCController:
         statistics stay, so that they cover the whole run."""
         self.estimator.reset()
         self._plan, self._plan_index, self._prev, self._prev_points = None, 0, None, None
+        self._hold = self._stops = 0
         self.last = None
 
     def regress(self, obs: Observation) -> tuple[str, str] | None:
@@ -473,9 +479,11 @@ class MPCController:
         res = solve(None)
         self._count(res)
         if res.success:
+            self._stops = 0
             return res, ""
         self.stats.failures += 1
         if _usable(res):
+            self._stops = 0
             self.stats.suboptimal += 1
             return res, "suboptimal"
         if self._plan is not None and self._plan_index < min(2 * self.N_s, len(self._plan.inputs)):
@@ -485,9 +493,14 @@ class MPCController:
         self._count(retry)
         self.stats.retries += 1
         if retry.success or _usable(retry):
+            self._stops = 0
             self.stats.retries_ok += 1
             return retry, "retry"
         self.stats.safe_stops += 1
+        # stay stopped until the next solve of the cadence, N_s periods on, twice as
+        # long with each stop in a row, up to 4 N_s
+        self._stops += 1
+        self._hold = min(self.N_s << (self._stops - 1), 4 * self.N_s) - 1
         return None, "stop"
 
     def _count(self, res: MPCResult) -> None:
@@ -558,6 +571,12 @@ class MPCController:
         return None if seq is None or self._plan_index >= len(seq) else seq[self._plan_index]
 
     def _due(self) -> bool:
+        """Whether this period solves: no plan, or its N_s inputs used up; not while a
+        safe stop is held (the robots stand meanwhile: solving again every period,
+        from where they stand, repeats the failure)."""
+        if self._hold > 0:
+            self._hold -= 1
+            return False
         return (
             self._plan is None
             or self._plan_index >= self.N_s
