@@ -134,28 +134,24 @@ def test_stop_when_the_retry_fails_too_the_robots_stop_and_the_plan_is_dropped(c
     (u,) = _steps(ctrl, script, 1)
     np.testing.assert_array_equal(u, np.zeros(4))
     assert ctrl.last.fallback == "stop" and ctrl._plan is None
-    # the stop is held until the next solve of the cadence, N_s periods on, which
-    # applies the new plan
-    held = _steps(ctrl, script, N_S - 1)
-    np.testing.assert_array_equal(held, np.zeros((N_S - 1, 4)))
-    assert len(script.calls) == 2 and not any(ctrl.last.attempts)
+    # no plan left: the next period solves again (and applies the new plan)
     (u,) = _steps(ctrl, script, 1)
     np.testing.assert_allclose(u, [0.040, 0.0, 0.040, 0.0])
-    assert len(script.calls) == 3
 
 
-def test_stops_in_a_row_are_held_twice_as_long_each_up_to_4_N_s(ctrl):
-    # Every solve fails: the periods that solve (a call and its retry) are 0, then
-    # N_s, 2 N_s, 4 N_s and 4 N_s later (4, 12, 28, 44); a converged solve ends it.
-    script = Script(*[_bad() for _ in range(8)], _result(0, True))
+def test_from_the_10th_stop_in_a_row_stops_are_held_twice_as_long_each_up_to_4_N_s(ctrl):
+    # Every solve fails: each period solves (a call and its retry) up to the 10th stop
+    # in a row (period 9), which is held N_s periods; the next ones 2 N_s and 4 N_s,
+    # and no longer (periods 13, 21, 37, 53); a converged solve ends it.
+    script = Script(*[_bad() for _ in range(26)], _result(0, True))
     ctrl.problem.solve = script
     solving = []
-    for k in range(45):
+    for k in range(54):
         calls = len(script.calls)
         ctrl.step(_obs(ctrl))
         if len(script.calls) > calls:
             solving.append(k)
-    assert solving == [0, 4, 12, 28, 44] and ctrl.stats.safe_stops == 4
+    assert solving == [*range(10), 13, 21, 37, 53] and ctrl.stats.safe_stops == 13
     assert ctrl.last.fallback == "" and ctrl._stops == 0
 
 
@@ -202,9 +198,9 @@ def test_every_counter_of_the_chain_over_a_crafted_run(ctrl):
     script = Script(
         _result(0, True), *bad, _result(500, False, violation=1.0), bad[0], _result(30, True)
     )
-    u = _steps(ctrl, script, 3 * N_S + 1)
-    np.testing.assert_allclose(u[2 * N_S : 3 * N_S], 0.0)  # the stop, held N_s periods
-    np.testing.assert_allclose(u[3 * N_S], [0.030, 0.0, 0.030, 0.0])  # the retry's plan
+    u = _steps(ctrl, script, 2 * N_S + 2)
+    np.testing.assert_allclose(u[2 * N_S], 0.0)  # the stop
+    np.testing.assert_allclose(u[2 * N_S + 1], [0.030, 0.0, 0.030, 0.0])  # the retry's plan
     assert (s.failures, s.suboptimal, s.retries, s.retries_ok) == (N_S + 2, 0, 2, 1)
     assert (s.plan_fallbacks, s.safe_stops, s.stale_stops, s.restarts) == (N_S, 1, 0, 0)
     assert s.n_solves == len(script.calls) == 1 + N_S + 2 + 2
@@ -229,8 +225,8 @@ def test_each_branch_counts_every_time_it_is_taken(ctrl):
     _steps(ctrl, Script(_result(0, True), _bad(), _bad()), N_S + 2)
     assert ctrl.last.fallback == "plan" and s.plan_fallbacks == 2
     ctrl.reset()
-    u = _steps(ctrl, Script(*[_bad() for _ in range(4)]), N_S + 1)  # each stop held N_s
-    np.testing.assert_array_equal(u, np.zeros((N_S + 1, 4)))
+    u = _steps(ctrl, Script(*[_bad() for _ in range(4)]), 2)
+    np.testing.assert_array_equal(u, np.zeros((2, 4)))
     assert ctrl.last.fallback == "stop" and (s.safe_stops, s.retries, s.retries_ok) == (2, 2, 0)
     ctrl.reset()
     _steps(ctrl, Script(_bad(), _result(10, True)), 1)

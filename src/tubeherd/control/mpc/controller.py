@@ -18,10 +18,13 @@ A failed solve never stops a run. The fallback chain, each case counted in
 3. else re-solve without the lower-weight task terms (the paper's remark on
    infeasibility: F_d and F_theta are dropped, the safety terms F_t and F_o and the
    input term stay) ("retry");
-4. else command a safe stop, all zeros ("stop"), held until the next solve of the
-   cadence, N_s periods on, and twice as long with each stop in a row, up to 4 N_s
-   (re-solving each period from where the robots stand repeats the failure: a
-   transport wedged among obstacles spent 1,294 periods failing twice each).
+4. else command a safe stop, all zeros ("stop"). From the ``HOLD_AFTER``-th stop in a
+   row on, the stop is held until the next solve of the cadence, N_s periods on, and
+   twice as long with each further stop, up to 4 N_s: the failures that last are
+   repeated at every period from where the robots stand (a transport wedged among
+   obstacles failed twice in each of 1,294 periods), while every run of stops that
+   ended in the standard suite was at most 9 periods long, and holding from the
+   first stop slowed three of their recoveries by 12-77 s.
 
 Every command then goes through the shield (:mod:`tubeherd.control.shield`).
 
@@ -72,6 +75,9 @@ __all__ = [
 
 #: Largest constraint violation of an early-stopped iterate that is still used, 1.
 FEASIBLE = 1e-6
+
+#: Safe stops in a row from which a stop is held (see the fallback chain), count.
+HOLD_AFTER = 10
 
 
 @dataclass
@@ -497,10 +503,10 @@ class MPCController:
             self.stats.retries_ok += 1
             return retry, "retry"
         self.stats.safe_stops += 1
-        # stay stopped until the next solve of the cadence, N_s periods on, twice as
-        # long with each stop in a row, up to 4 N_s
         self._stops += 1
-        self._hold = min(self.N_s << (self._stops - 1), 4 * self.N_s) - 1
+        if self._stops >= HOLD_AFTER:
+            k = self._stops - HOLD_AFTER
+            self._hold = min(self.N_s << k, 4 * self.N_s) - 1
         return None, "stop"
 
     def _count(self, res: MPCResult) -> None:
