@@ -155,6 +155,19 @@ def test_from_the_10th_stop_in_a_row_stops_are_held_twice_as_long_each_up_to_4_N
     assert ctrl.last.fallback == "" and ctrl._stops == 0
 
 
+def test_a_converged_solve_during_a_hold_ends_it(ctrl):
+    # 10 stops in a row (periods 0-9), the 10th held; a solve forced during the hold
+    # (by a note: a dead-lock, a replan) converges: the hold ends with it, so that
+    # its plan is re-solved on the cadence, not when the hold would have ended.
+    script = Script(*[_bad() for _ in range(20)], _result(0, True))
+    ctrl.problem.solve = script
+    for _ in range(10):
+        ctrl.step(_obs(ctrl))
+    assert ctrl._hold == N_S - 1 and ctrl._stops == 10
+    _, fallback = ctrl._solve_with_fallbacks(lambda weights: script())
+    assert fallback == "" and ctrl._hold == 0 and ctrl._stops == 0 and ctrl._due()
+
+
 def test_transport_retry_drops_the_distance_term(base):
     c = TransportController(parse_scenario(base))
     s = c.settings

@@ -67,6 +67,15 @@ def test_a_robot_running_on_is_stopped_earlier():
     assert shield(_at(0.015, 0.0), u, u, BOX, R_E, MARGIN, DT, DECEL)[1] == [(0, 0.25)]
 
 
+def test_a_stop_while_running_on_is_no_cut():
+    # Commanded to stop at 0.15 m/s with its rim 4 mm off: it runs on 5.6 mm whatever
+    # the share, and the stop is sent as it is, not counted as a cut.
+    u, running = np.zeros(4), np.array([0.15, 0.0, 0.0, 0.0])
+    out, cut = shield(_at(0.004, 0.0), u, running, BOX, R_E, MARGIN, DT, DECEL)
+    np.testing.assert_array_equal(out, u)
+    assert cut == []
+
+
 def test_backing_into_an_obstacle_is_cut_like_driving_into_it():
     u = np.array([-0.15, 0.0, 0.0, 0.0])
     out, cut = shield(_at(0.02, math.pi), u, STILL, BOX, R_E, MARGIN, DT, DECEL)
@@ -123,13 +132,16 @@ def test_robots_driven_at_an_obstacle_through_the_shield_stop_short_of_it(base):
     assert np.all(gaps > MARGIN) and np.all(gaps < MARGIN + 0.006)
 
 
-@pytest.mark.parametrize(("margin", "share"), [(MARGIN, 0.25), (0.0, 1.0)])
-def test_the_controllers_commands_go_through_the_shield(base, margin, share):
+@pytest.mark.parametrize(
+    ("margin", "share", "swapped"), [(MARGIN, 0.25, False), (0.0, 1.0, False), (MARGIN, 0.25, True)]
+)
+def test_the_controllers_commands_go_through_the_shield(base, margin, share, swapped):
     # A plan at 0.15 m/s for both robots; a box 1 cm ahead of robot 1's rim. From
     # standstill, a quarter's way (0.60 cm) is the largest that keeps 2 mm. Margin 0:
     # no shield, the plan as it is.
     base["controller"] = {"shield": {"margin": margin}}
     c = EnvelopingController(parse_scenario(base))
+    c.labels.swapped = swapped  # the command and the note name the robots as they are
     robots = np.array(c.scenario.robots.initial, dtype=float)  # (0.8, 0.2) and (0.6, 0.2), +y
     box = np.array([[0.77, 0.25], [0.83, 0.25], [0.83, 0.3], [0.77, 0.3]])
     q = np.array([[0.75, 0.17], [0.70, 0.16], [0.65, 0.17]])

@@ -22,6 +22,7 @@ centres ``controller.wall_margin`` inside them at every step of the plan.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 
 import numpy as np
@@ -48,10 +49,11 @@ def way(
     has stopped at ``deceleration``."""
     x, y, heading = (float(c) for c in pose)
     h = dt / SAMPLES
-    points, speed, t = [], float(v0), 0.0
-    while True:
-        if t < dt - 1e-12:
-            target = v  # the command's period
+    points, speed = [], float(v0)
+    for k in itertools.count():
+        period = k < SAMPLES  # the command's period, then the stop
+        if period:
+            target = v
         elif speed == 0.0:
             break
         else:
@@ -64,10 +66,9 @@ def way(
         else:
             speed = target  # speeding up is taken as at once: the longer way
             ds = speed * h
-        heading += w * h if t < dt else 0.0
+        heading += w * h if period else 0.0
         x, y = x + ds * np.cos(heading), y + ds * np.sin(heading)
         points.append((x, y))
-        t += h
     return np.array(points)
 
 
@@ -80,7 +81,7 @@ def shield(
     margin: float,
     dt: float,
     deceleration: float,
-) -> tuple[np.ndarray, list[tuple[int, float]]]:
+) -> tuple[np.ndarray, list[tuple[int, float | None]]]:
     """The command ``u`` = [v1, w1, v2, w2] for the robots at ``robots`` (2, 3), sent
     after ``previous`` (the last command, [v1, w1, v2, w2]), each robot's v cut as the
     module says; and the (robot index, share) of those cut (share None: backing off)."""
@@ -112,7 +113,7 @@ def shield(
         for share in SHARES:
             if rim(way(pose, v0, share * v, w, dt, deceleration)) >= floor:
                 break
-        if share < 1.0:
+        if share * v != v:  # (a stop with the robot running on is no cut)
             out[2 * i] = share * v
             cut.append((i, share))
     return out, cut

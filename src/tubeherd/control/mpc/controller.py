@@ -469,10 +469,11 @@ class MPCController:
         if cut:
             self.stats.shielded += 1
             self._plan, self._plan_index = None, 0
+            robot = [2, 1] if self.labels.swapped else [1, 2]  # the robots' own names
             said = ", ".join(
-                f"robot {i + 1} backs off the obstacle"
+                f"robot {robot[i]} backs off the obstacle"
                 if a is None
-                else f"robot {i + 1}'s speed to {100 * a:.0f} %"
+                else f"robot {robot[i]}'s speed to {100 * a:.0f} %"
                 for i, a in cut
             )
             fields["note"] = "; ".join(x for x in (fields.get("note", ""), f"shield: {said}") if x)
@@ -485,11 +486,11 @@ class MPCController:
         res = solve(None)
         self._count(res)
         if res.success:
-            self._stops = 0
+            self._stops = self._hold = 0
             return res, ""
         self.stats.failures += 1
         if _usable(res):
-            self._stops = 0
+            self._stops = self._hold = 0
             self.stats.suboptimal += 1
             return res, "suboptimal"
         if self._plan is not None and self._plan_index < min(2 * self.N_s, len(self._plan.inputs)):
@@ -499,7 +500,7 @@ class MPCController:
         self._count(retry)
         self.stats.retries += 1
         if retry.success or _usable(retry):
-            self._stops = 0
+            self._stops = self._hold = 0
             self.stats.retries_ok += 1
             return retry, "retry"
         self.stats.safe_stops += 1
