@@ -11,7 +11,7 @@ import pytest
 
 from tubeherd.control import EnvelopingController
 from tubeherd.control.shield import BACK_OFF, shield, way
-from tubeherd.core import Observation
+from tubeherd.core import Observation, Rect
 from tubeherd.plants.sim import World
 from tubeherd.scenario import parse_scenario
 
@@ -108,6 +108,46 @@ def test_a_robot_within_the_margin_that_stands_or_closes_in_backs_off(heading, v
     out, cut = shield(_at(0.001, heading), u, STILL, BOX, R_E, MARGIN, DT, DECEL)
     np.testing.assert_array_equal(out, [backs, 0.2, 0.0, 0.0])
     assert cut == [(0, None)]
+
+
+#: an arena whose east wall is the line x = 1 (the box's west side)
+WALLED = Rect(0.0, 0.0, 1.0, 2.0)
+
+
+@pytest.mark.parametrize(
+    ("heading", "v", "backs"),
+    [
+        (0.0, 0.0, -BACK_OFF),  # standing, facing the wall: back
+        (math.pi, 0.0, BACK_OFF),  # standing, its back to the wall: forward
+        (0.0, 0.1, -BACK_OFF),  # driving into it
+        (math.pi / 2, 0.1, None),  # along it: left alone
+        (math.pi, 0.1, None),  # away from it: left alone
+    ],
+)
+def test_a_robot_at_a_wall_backs_off_it_as_off_an_obstacle(heading, v, backs):
+    # Its rim 1 mm from the east wall, no obstacles: standing or closing in, it backs
+    # off; moving along or away it is left alone, as no cut is made for a wall.
+    u = np.array([v, 0.0, 0.0, 0.0])
+    out, cut = shield(_at(0.001, heading), u, STILL, (), R_E, MARGIN, DT, DECEL, WALLED)
+    if backs is None:
+        np.testing.assert_array_equal(out, u)
+        assert cut == []
+    else:
+        np.testing.assert_array_equal(out, [backs, 0.0, 0.0, 0.0])
+        assert cut == [(0, None)]
+    # without the arena the wall is not seen
+    out, cut = shield(_at(0.001, heading), u, STILL, (), R_E, MARGIN, DT, DECEL)
+    np.testing.assert_array_equal(out, u)
+    assert cut == []
+
+
+def test_driving_at_a_wall_is_left_to_the_bounds():
+    # 2 cm from the wall at full speed: the way's stop is 2.3 cm ((1) at 2 m/s^2), but
+    # only the back-off sees the walls; the MPC's bounds (22c) keep the plan inside them
+    u = np.array([0.15, 0.0, 0.0, 0.0])
+    out, cut = shield(_at(0.02, 0.0), u, STILL, (), R_E, MARGIN, DT, DECEL, WALLED)
+    np.testing.assert_array_equal(out, u)
+    assert cut == []
 
 
 def test_robots_driven_at_an_obstacle_through_the_shield_stop_short_of_it(base):

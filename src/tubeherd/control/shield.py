@@ -1,5 +1,5 @@
 """A safety filter on the robots' commands: no robot drives its own rim into an
-obstacle.
+obstacle, and none stands at a wall.
 
 The MPC keeps the robots off the obstacles through the soft bump (20) of the
 max-margin distance, and an iterate stopped at the iteration limit, or a plan followed
@@ -17,7 +17,9 @@ command closes the gap backs off at ``BACK_OFF``, forward or back, whichever ope
 more.
 
 The walls are left to the MPC's bounds (7d) and (22c), which keep the robots'
-centres ``controller.wall_margin`` inside them at every step of the plan.
+centres ``controller.wall_margin`` inside them at every step of the plan, but for the
+back-off: a robot within the margin of a wall that stands or closes in backs off it
+too (the tube's pull drags a stopped robot, and the bounds do not hold it).
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from tubeherd.planning.grid import distance_to_convex
+from tubeherd.core import Rect
+from tubeherd.planning.grid import clearance, distance_to_convex
 
 __all__ = ["BACK_OFF", "SHARES", "shield", "way"]
 
@@ -81,34 +84,47 @@ def shield(
     margin: float,
     dt: float,
     deceleration: float,
+    arena: Rect | None = None,
 ) -> tuple[np.ndarray, list[tuple[int, float | None]]]:
     """The command ``u`` = [v1, w1, v2, w2] for the robots at ``robots`` (2, 3), sent
     after ``previous`` (the last command, [v1, w1, v2, w2]), each robot's v cut as the
-    module says; and the (robot index, share) of those cut (share None: backing off)."""
+    module says (the back-off also from the walls of ``arena``); and the (robot index,
+    share) of those cut (share None: backing off)."""
     out = np.array(u, dtype=float).reshape(4)
     pieces = [np.asarray(p, dtype=float) for p in obstacles]
-    if not pieces:
+    if not pieces and arena is None:
         return out, []
 
     def rim(points: np.ndarray) -> float:
+        if not pieces:
+            return np.inf
         return min(float(distance_to_convex(points, p).min()) for p in pieces) - radius
+
+    def near(points: np.ndarray) -> float:
+        """The rim's clearance from the obstacles and the walls."""
+        if arena is None:
+            return rim(points)
+        return min(rim(points), float(clearance(points, arena, ()).min()) - radius)
 
     cut: list[tuple[int, float | None]] = []
     for i, pose in enumerate(np.asarray(robots, dtype=float)):
         v, w, v0 = out[2 * i], out[2 * i + 1], float(previous[2 * i])
-        now = rim(pose[None, :2])
-        if now < margin:
+        gap = near(pose[None, :2])
+        if gap < margin:
             # within the margin, standing (the tube may drag it) or closing the gap:
             # back off
-            ways = {x: rim(way(pose, v0, x, w, dt, deceleration)) for x in (v, BACK_OFF, -BACK_OFF)}
+            ways = {
+                x: near(way(pose, v0, x, w, dt, deceleration)) for x in (v, BACK_OFF, -BACK_OFF)
+            }
             best = max((BACK_OFF, -BACK_OFF), key=ways.__getitem__)
-            closing = ways[v] < now - 1e-9 or (v == 0.0 and v0 == 0.0)
-            if closing and ways[best] > now:
+            closing = ways[v] < gap - 1e-9 or (v == 0.0 and v0 == 0.0)
+            if closing and ways[best] > gap:
                 out[2 * i] = best
                 cut.append((i, None))
                 continue
-        if v == 0.0 and v0 == 0.0:
+        if v == 0.0 and v0 == 0.0 or not pieces:
             continue
+        now = rim(pose[None, :2])
         floor = min(margin, now) - 1e-9
         for share in SHARES:
             if rim(way(pose, v0, share * v, w, dt, deceleration)) >= floor:

@@ -465,13 +465,14 @@ class MPCController:
             s.margin,
             self.scenario.simulation.control_period,
             s.deceleration,
+            self.seen.arena,
         )
         if cut:
             self.stats.shielded += 1
             self._plan, self._plan_index = None, 0
             robot = [2, 1] if self.labels.swapped else [1, 2]  # the robots' own names
             said = ", ".join(
-                f"robot {robot[i]} backs off the obstacle"
+                f"robot {robot[i]} backs off"
                 if a is None
                 else f"robot {robot[i]}'s speed to {100 * a:.0f} %"
                 for i, a in cut
