@@ -75,6 +75,37 @@ def test_a_route_around_a_box_and_its_carrot():
     assert guide.deviation(p + np.array([0.0, 0.05])) == pytest.approx(0.05, abs=0.02)
 
 
+def test_the_carrot_in_sight_stays_on_this_side_of_the_corner():
+    """Round a box, the carrot lookahead along the route cuts the box's corner; the one in
+    sight of the system is the farthest route point whose straight way keeps the
+    footprint's clearance, and it keeps it."""
+    box = np.array([[0.6, 0.25], [0.8, 0.25], [0.8, 0.55], [0.6, 0.55]])
+    guide = Guide(0.1, 0.01, lookahead=0.5)
+    start, goal = np.array([0.45, 0.4]), np.array([1.2, 0.4])
+    guide.plan(ARENA, [box], start, goal, 0.0)
+    cmap = ClearanceMap(ARENA, [box], 0.01)
+    far = guide.carrot(start)
+    assert not cmap.segment_clear(start, far, 0.1)  # the plain carrot's way crosses
+    near = guide.carrot(start, cmap, 0.1)
+    s_far, s_near = guide._project(far)[0], guide._project(near)[0]
+    assert guide._project(near)[1] < 1e-9  # on the route
+    assert 0.01 <= s_near < s_far
+    r = min(0.1, cmap.clearance_at(start) - 0.01)
+    assert cmap.segment_clear(start, near, r)
+    # the next route point one cell further is out of sight: it is the farthest
+    assert not cmap.segment_clear(start, guide.point_at(s_near + 0.01), r)
+    # the exact distances of its way to the box keep the footprint less one cell
+    way = start + np.linspace(0, 1, 50)[:, None] * (near - start)
+    from tubeherd.planning.grid import distance_to_convex
+
+    assert distance_to_convex(way, box).min() >= r - 0.01
+    # in the open, the carrot in sight is the plain one
+    open_guide = Guide(0.1, 0.01, lookahead=0.3)
+    open_guide.plan(ARENA, [], start, goal, 0.0)
+    empty = ClearanceMap(ARENA, [], 0.01)
+    np.testing.assert_allclose(open_guide.carrot(start, empty, 0.1), open_guide.carrot(start))
+
+
 def test_the_passage_ahead_is_the_narrowest_clearance_of_the_route():
     gap = 0.3
     guide = Guide(0.13, 0.01)
@@ -184,3 +215,41 @@ def test_the_approach_slides_along_its_direction_when_the_default_point_has_no_r
     gap = min(np.linalg.norm(box - A, axis=1).min() for box in ring)
     assert gap >= g.footprint_envelop - 0.02 - 0.05 * np.sqrt(2)
     assert np.linalg.norm(c.guide.route.points[-1] - A) <= g.resolution * 1.5
+
+
+def test_an_object_in_a_corner_is_approached_where_the_system_fits(base):
+    """An object 8.5 cm from two walls leaves no direction with room for the robots on
+    either side of it: the approach without that test faces the corner, on a route for
+    the system's whole extent (half d_max of (7e) plus r_e) where there is one."""
+    from tubeherd.control import EnvelopingController
+    from tubeherd.control.mpc.controller import inner_arena, object_circle, tightened
+    from tubeherd.core import Observation
+    from tubeherd.model.kinematics import arc_tube_markers, virtual_center
+    from tubeherd.scenario import parse_scenario
+
+    base["arena"] = {"width": 2.0, "height": 1.4}
+    base["robots"]["initial"] = [[1.7, 0.7, 1.5708], [1.5, 0.7, 1.5708]]
+    sc = parse_scenario(base)
+    inner = inner_arena(sc)
+    obj0 = np.array(sc.objects[0].vertices)
+    centre, _ = object_circle(
+        Observation(
+            0.0, np.zeros((2, 3)), np.zeros((3, 2)), (obj0,), (), sc.receptacle.rect, sc.arena.rect
+        )
+    )
+    p0 = np.array([inner.xmin, inner.ymin]) + 0.085 - centre
+    robots = np.array(sc.robots.initial, dtype=float)
+    q = arc_tube_markers(robots[0, :2], robots[1, :2], sc.tube.length, sc.tube.markers, side=1)
+    obs = Observation(0.0, robots, q, (obj0 + p0,), (), sc.receptacle.rect, sc.arena.rect)
+    c = EnvelopingController(sc)
+    p_t, r_t = object_circle(obs)
+    p_v = virtual_center(obs.chi, q)
+    assert c._choose_approach(obs, p_v, p_t, r_t) is None
+    u, A = c._choose_approach(obs, p_v, p_t, r_t, beside=False)
+    corner = -np.ones(2) / np.sqrt(2)
+    assert u @ corner > np.cos(np.radians(50))  # the open side to the corner
+    spread = 0.5 * tightened(sc.controller).robot_distance[1] + sc.robots.radius
+    assert c.guide.radius_used == pytest.approx(spread)
+    cmap = c.guide.clearance_map(inner, ())
+    assert min(cmap.clearance_at(p) for p in c.guide.route.points[1:]) >= spread - 0.02 - 1e-9
+    assert np.linalg.norm(c.guide.route.points[-1] - A) <= c.guidance.resolution * 1.5

@@ -109,12 +109,30 @@ class Guide:
         i = int(np.searchsorted(s0, s, side="right") - 1)
         return pts[i] + (s - s0[i]) / max(L[i], 1e-18) * seg[i]
 
-    def carrot(self, p: np.ndarray) -> np.ndarray:
-        """The route point ``lookahead`` beyond the one nearest ``p`` (the goal at the end)."""
+    def carrot(
+        self, p: np.ndarray, cmap: ClearanceMap | None = None, radius: float | None = None
+    ) -> np.ndarray:
+        """The route point ``lookahead`` beyond the one nearest ``p`` (the goal at the end).
+
+        With a clearance map and a footprint ``radius``: the farthest route point up to
+        ``lookahead`` ahead to which the straight way from ``p`` keeps that clearance (or
+        ``p``'s own less one cell, when ``p`` has less), one cell ahead at least. The
+        distance term then leads the system round a corner of the route instead of across
+        it (where the fixed hyperplane of (16) holds it against the obstacle).
+        """
         if self.route is None:
             return self.goal.copy()
-        s, _ = self._project(np.asarray(p, float))
-        return self.point_at(s + self.lookahead)
+        p = np.asarray(p, float)
+        s, _ = self._project(p)
+        if cmap is None or radius is None:
+            return self.point_at(s + self.lookahead)
+        r = min(radius, cmap.clearance_at(p) - cmap.resolution)
+        step = cmap.resolution
+        for ahead in np.arange(self.lookahead, step - 1e-9, -step):
+            c = self.point_at(s + ahead)
+            if cmap.segment_clear(p, c, r):
+                return c
+        return self.point_at(s + step)
 
     def remaining(self, p: np.ndarray) -> float:
         """Route length left from the point nearest ``p``, m (straight distance without a route)."""

@@ -335,11 +335,15 @@ class EnvelopingController(MPCController):
     (the robots on either side of the object) has room for the robots, and whose
     (route length to A + turn_cost x the turn of the open side to u + transport_cost x
     the angle between u and the way to the receptacle) is the least; (9) then draws p_v
-    along a route to A (its carrot), the object kept approach_margin further off by (15)
-    and the steer term on, so that the system arrives with its open side facing the
-    object. ``envelop``: the paper's MPC, p_v drawn to p_t. No progress for
-    ``deadlock_time`` in either phase is a dead-lock: the approach direction is marked
-    bad and another is chosen. With guidance off, the paper's MPC from the start.
+    along a route to A (its carrot, in sight of p_v), the object kept approach_margin
+    further off by (15) and the steer term on, so that the system arrives with its open
+    side facing the object. When no direction has room for the robots beside the object
+    (a corner, a pocket between obstacles and walls) and no draw starts, the direction of
+    least cost whose A the system reaches, on a route for the system's whole extent where
+    there is one: the enveloping then holds the object in the loop's mouth.
+    ``envelop``: the paper's MPC, p_v drawn to p_t. No progress for ``deadlock_time`` in
+    either phase is a dead-lock: the approach direction is marked bad and another is
+    chosen. With guidance off, the paper's MPC from the start.
 
     An object that no approach has room for, within ``draw_reach`` of a wall or an
     obstacle, is first drawn off it (:mod:`tubeherd.control.stages.draw`): an approach
@@ -380,6 +384,7 @@ class EnvelopingController(MPCController):
     def _reset_phase(self) -> None:
         self.phase = "approach" if self.guidance.enabled else "envelop"
         self._approach: np.ndarray | None = None  # A
+        self._route_map = None  # the clearance map the approach's route was planned on
         self._u: np.ndarray | None = None
         self._bad: list[np.ndarray] = []  # approach directions that dead-locked
         self._planned_at = -np.inf
@@ -479,12 +484,16 @@ class EnvelopingController(MPCController):
         p_t: np.ndarray,
         r_t: float,
         only: np.ndarray | None = None,
+        beside: bool = True,
     ) -> tuple[np.ndarray, np.ndarray] | None:
         """The approach direction u and point A of least cost (see the class docstring);
         when none has room as configured, the first of the relaxations of ``SLIDE`` and of
-        the footprint (2 cm smaller; a draw's approach also 4 cm) that gives one.
-        ``only``: that direction alone, with no test of room for the robots beside the
-        object (a draw's approach)."""
+        the footprint (2 cm smaller; a draw's approach or one without ``beside`` also
+        4 cm; one without ``beside`` first from the system's whole extent down) that
+        gives one. ``only``: that direction alone, with no test of room for
+        the robots beside the object (a draw's approach); ``beside`` False: any
+        direction, with no such test (an object in a corner or a pocket, which the
+        enveloping can only hold in the loop's mouth)."""
         g = self.guidance
         arena = inner_arena(self.scenario)
         scene = self.guide.clearance_map(arena, obs.obstacles)
@@ -493,9 +502,16 @@ class EnvelopingController(MPCController):
         )
         to_goal = self._transport_direction(scene, p_t, obs.receptacle.center)
         levels = [(g.footprint_envelop, self.SLIDE[:1]), (g.footprint_envelop, self.SLIDE[1:])]
+        if not beside:
+            # first the system's whole extent (half d_max of (7e) plus r_e), 2 cm a step:
+            # a route for the usual footprint leads the robots, spread, onto obstacles
+            spread = 0.5 * tightened(self.scenario.controller).robot_distance[1]
+            spread += self.scenario.robots.radius
+            wide = np.arange(spread, g.footprint_envelop + 1e-9, -0.02)
+            levels = [(float(f), self.SLIDE) for f in wide if f > g.footprint_envelop] + levels
         # smaller footprints, 2 cm a step: one for any approach, two for a draw's (which
         # only has to bring the system to the object's side away from the wall)
-        for k in (1,) if only is None else (1, 2):
+        for k in (1,) if only is None and beside else (1, 2):
             if g.footprint_envelop - 0.02 * k >= self.guide.min_footprint - 1e-9:
                 levels.append((g.footprint_envelop - 0.02 * k, self.SLIDE))
         for footprint, slide in levels:
@@ -503,17 +519,18 @@ class EnvelopingController(MPCController):
             if tree is None:
                 continue
             best = self._best_approach(
-                obs, scene, blocked, tree[0], p_t, r_t, footprint, slide, to_goal, only
+                obs, scene, blocked, tree[0], p_t, r_t, footprint, slide, to_goal, only, beside
             )
             if best is not None:
                 u, A = best
                 self.guide.route = tree[1](A)
-                self.guide.goal = A
+                self.guide.goal, self.guide.radius_used = A, footprint
+                self._route_map = blocked
                 return u, A
         return None
 
     def _best_approach(
-        self, obs, scene, blocked, cost_map, p_t, r_t, footprint, slide, to_goal, only
+        self, obs, scene, blocked, cost_map, p_t, r_t, footprint, slide, to_goal, only, beside
     ):  # noqa: ANN001
         """The direction of least cost among those with room at one level of the search;
         per direction, the first approach point of ``slide`` with room."""
@@ -531,7 +548,8 @@ class EnvelopingController(MPCController):
                 continue
             n = np.array([-u[1], u[0]])
             robots_there = [p_t + 0.02 * u + side * half * n for side in (1.0, -1.0)]
-            if only is None and min(scene.clearance_at(c) for c in robots_there) < r_e + 0.005:
+            room = min(scene.clearance_at(c) for c in robots_there)
+            if only is None and beside and room < r_e + 0.005:
                 continue  # no room for the robots on either side of the object
             for k in slide:
                 A = p_t - u * (r_t + k * g.approach_distance)
@@ -644,6 +662,10 @@ class EnvelopingController(MPCController):
         d = ahead - p_t
         return d / max(np.linalg.norm(d), 1e-9)
 
+    def _carrot(self, p_v: np.ndarray) -> np.ndarray:
+        """The carrot of the approach's route, in sight of p_v for the route's footprint."""
+        return self.guide.carrot(p_v, self._route_map, self.guide.radius_used)
+
     def _target(self, obs: Observation, p_v: np.ndarray, p_t: np.ndarray, r_t: float, theta: float):
         """The phase now, the point (9) draws p_v to, the object margin of (15) and a
         note of what changed."""
@@ -665,6 +687,13 @@ class EnvelopingController(MPCController):
                     if choice is not None:
                         self._draw_d, self._draw_tries = d, self._draw_tries + 1
                         note = "no approach pose has room: first draw the object off the wall"
+                if choice is None and self._draw_d is None:
+                    choice = self._choose_approach(obs, p_v, p_t, r_t, beside=False)
+                    if choice is not None and self._approach is None:
+                        note = (
+                            "no approach pose has room for the robots beside the object: "
+                            "approach where the system fits"
+                        )
                 if choice is None:
                     self.phase, self._draw_d = "envelop", None  # the paper's MPC
                     return p_t, s.object_margin, "no approach pose has room: envelop directly"
@@ -687,8 +716,8 @@ class EnvelopingController(MPCController):
                     self._bad.append(self._u)
                     self._approach, self._draw_d = None, None  # a draw's approach too
                     self.progress.reset()
-                    return self.guide.carrot(p_v), g.approach_margin, "dead-lock: a new approach"
-                return self.guide.carrot(p_v), g.approach_margin, note
+                    return self._carrot(p_v), g.approach_margin, "dead-lock: a new approach"
+                return self._carrot(p_v), g.approach_margin, note
         # enveloping: p_v to p_t (a pending draw has its own patience, see _draw_step)
         if self._draw_d is None and self.progress.update(obs.t, float(np.linalg.norm(p_v - p_t))):
             self.deadlocks.append({"t": obs.t, "phase": "envelop"})
