@@ -218,8 +218,8 @@ def test_the_approach_slides_along_its_direction_when_the_default_point_has_no_r
 
 
 def test_an_object_in_a_corner_is_approached_where_the_system_fits(base):
-    """An object 8.5 cm from two walls leaves no direction with room for the robots on
-    either side of it: the approach without that test faces the corner, on a route for
+    """An object whose circle's centre is 8.5 cm from two walls of the inner arena leaves
+    no direction with room for the robots on either side of it: the approach without that test faces the corner, on a route for
     the system's whole extent (half d_max of (7e) plus r_e) where there is one."""
     from tubeherd.control import EnvelopingController
     from tubeherd.control.mpc.controller import inner_arena, object_circle, tightened
@@ -250,6 +250,15 @@ def test_an_object_in_a_corner_is_approached_where_the_system_fits(base):
     assert u @ corner > np.cos(np.radians(50))  # the open side to the corner
     spread = 0.5 * tightened(sc.controller).robot_distance[1] + sc.robots.radius
     assert c.guide.radius_used == pytest.approx(spread)
-    cmap = c.guide.clearance_map(inner, ())
-    assert min(cmap.clearance_at(p) for p in c.guide.route.points[1:]) >= spread - 0.02 - 1e-9
+    # the route keeps that extent on the map it was planned on (the object's disc in it),
+    # along its segments from the robots' start to A (which keeps 2 cm less)
+    cmap = c._route_map
+    pts = c.guide.route.points
+    way = np.vstack(
+        [
+            a + np.linspace(0, 1, 20)[:, None] * (b - a)
+            for a, b in zip(pts[:-1], pts[1:], strict=True)
+        ]
+    )
+    assert min(cmap.clearance_at(p) for p in way) >= spread - 0.02 - 1e-9
     assert np.linalg.norm(c.guide.route.points[-1] - A) <= c.guidance.resolution * 1.5

@@ -142,7 +142,7 @@ def test_a_robot_at_a_wall_backs_off_it_as_off_an_obstacle(heading, v, backs):
 
 
 def test_driving_at_a_wall_is_left_to_the_bounds():
-    # 2 cm from the wall at full speed: the way's stop is 2.3 cm ((1) at 2 m/s^2), but
+    # 2 cm from the wall at full speed: the way to a stop is 2.8 cm ((1) at 2 m/s^2), but
     # only the back-off sees the walls; the MPC's bounds (22c) keep the plan inside them
     u = np.array([0.15, 0.0, 0.0, 0.0])
     out, cut = shield(_at(0.02, 0.0), u, STILL, (), R_E, MARGIN, DT, DECEL, WALLED)
@@ -198,3 +198,22 @@ def test_the_controllers_commands_go_through_the_shield(base, margin, share, swa
     assert ("shield: robot 1's speed to 25 %" in c.last.note) == (share < 1.0)
     c.step(obs)  # the plan dropped after a cut: the next period solves again
     assert len(script.calls) == (2 if share < 1.0 else 1)
+
+
+def test_the_controller_backs_a_robot_off_the_wall_of_its_observation(base):
+    # Robot 1 faces the observed arena's east wall, its rim 1 mm from it, and the plan
+    # stops both robots: the shield backs it off the wall (west, so back), with the note
+    # and the counter; robot 2, far from everything, keeps the plan's stop.
+    c = EnvelopingController(parse_scenario(base))
+    robots = np.array(c.scenario.robots.initial, dtype=float)  # (0.8, 0.2) and (0.6, 0.2)
+    robots[0, 2] = 0.0
+    arena = Rect(0.0, 0.0, robots[0, 0] + R_E + 0.001, 1.0)
+    q = np.array([[0.75, 0.17], [0.70, 0.16], [0.65, 0.17]])
+    sq = np.array([[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]) + [0.7, 0.45]
+    obs = Observation(0.0, robots, q, (sq,), (), c.scenario.receptacle.rect, arena)
+    plan = replace(_result(0, True), inputs=np.zeros((30, 4)))
+    c.problem.solve = Script(plan, plan)
+    u = np.asarray(c.step(obs))
+    np.testing.assert_allclose(u, [-BACK_OFF, 0.0, 0.0, 0.0])
+    assert c.stats.shielded == 1
+    assert "shield: robot 1 backs off" in c.last.note

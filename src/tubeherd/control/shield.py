@@ -1,5 +1,5 @@
 """A safety filter on the robots' commands: no robot drives its own rim into an
-obstacle, and none stands at a wall.
+obstacle, and one dragged to within the margin of a wall or an obstacle backs off it.
 
 The MPC keeps the robots off the obstacles through the soft bump (20) of the
 max-margin distance, and an iterate stopped at the iteration limit, or a plan followed
@@ -37,7 +37,7 @@ __all__ = ["BACK_OFF", "SHARES", "shield", "way"]
 #: The shares of a robot's commanded speed tried, largest first.
 SHARES = (1.0, 0.5, 0.25, 0.0)
 
-#: The speed at which a robot within the margin backs off the obstacle, m/s.
+#: The speed at which a robot within the margin backs off the obstacle or wall, m/s.
 BACK_OFF = 0.02
 
 #: Instants per control period at which a robot's predicted way is tested.

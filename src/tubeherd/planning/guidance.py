@@ -116,7 +116,8 @@ class Guide:
 
         With a clearance map and a footprint ``radius``: the farthest route point up to
         ``lookahead`` ahead to which the straight way from ``p`` keeps that clearance (or
-        ``p``'s own less one cell, when ``p`` has less), one cell ahead at least. The
+        ``p``'s own less one cell, when ``p`` has less; the plain carrot when that leaves
+        no clearance to keep), one cell ahead at least. The
         distance term then leads the system round a corner of the route instead of across
         it (where the fixed hyperplane of (16) holds it against the obstacle).
         """

@@ -572,13 +572,14 @@ class EstimatorSettings(_Model):
 
 
 class ShieldSettings(_Model):
-    """The shield on the robots' commands (module tubeherd.control.shield): no robot drives its rim into an obstacle."""
+    """The shield on the robots' commands (module tubeherd.control.shield): no robot drives its rim into an obstacle, and one within the margin of a wall or an obstacle that stands or closes in backs off it."""
 
     margin: NonNegFloat = Field(
         0.002,
         description="a robot whose command would bring its rim closer than this to an "
         "obstacle (over the period and the way to stop after it), and closer than it is, "
-        "has its speed cut; 0: no shield, m",
+        "has its speed cut; one within it of an obstacle or a wall that stands or closes "
+        "in backs off at 2 cm/s; 0: no shield, m",
     )
     deceleration: PositiveFloat = Field(
         2.0,

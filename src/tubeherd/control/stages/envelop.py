@@ -337,10 +337,10 @@ class EnvelopingController(MPCController):
     the angle between u and the way to the receptacle) is the least; (9) then draws p_v
     along a route to A (its carrot, in sight of p_v), the object kept approach_margin
     further off by (15) and the steer term on, so that the system arrives with its open
-    side facing the object. When no direction has room for the robots beside the object
-    (a corner, a pocket between obstacles and walls) and no draw starts, the direction of
-    least cost whose A the system reaches, on a route for the system's whole extent where
-    there is one: the enveloping then holds the object in the loop's mouth.
+    side facing the object. When this search finds none (mostly where no direction has
+    room for the robots beside the object: a corner, a pocket between obstacles and
+    walls) and no draw starts, the direction of least cost whose A the system reaches, on a route for the system's whole extent where
+    there is one (the room beside the object is then the enveloping's to find).
     ``envelop``: the paper's MPC, p_v drawn to p_t. No progress for ``deadlock_time`` in
     either phase is a dead-lock: the approach direction is marked bad and another is
     chosen. With guidance off, the paper's MPC from the start.
@@ -492,8 +492,7 @@ class EnvelopingController(MPCController):
         4 cm; one without ``beside`` first from the system's whole extent down) that
         gives one. ``only``: that direction alone, with no test of room for
         the robots beside the object (a draw's approach); ``beside`` False: any
-        direction, with no such test (an object in a corner or a pocket, which the
-        enveloping can only hold in the loop's mouth)."""
+        direction, with no such test (an object in a corner or a pocket)."""
         g = self.guidance
         arena = inner_arena(self.scenario)
         scene = self.guide.clearance_map(arena, obs.obstacles)
@@ -691,8 +690,8 @@ class EnvelopingController(MPCController):
                     choice = self._choose_approach(obs, p_v, p_t, r_t, beside=False)
                     if choice is not None and self._approach is None:
                         note = (
-                            "no approach pose has room for the robots beside the object: "
-                            "approach where the system fits"
+                            "no approach pose has room as configured: approach where the "
+                            "system fits, without the room beside the object"
                         )
                 if choice is None:
                     self.phase, self._draw_d = "envelop", None  # the paper's MPC
