@@ -181,12 +181,13 @@ def test_fig8b_is_enveloped_without_contact_and_delivered(fig8b_mission):
 
 
 #: The paper's controller: no route guidance, no restarts, the paper's completion test,
-#: no shield.
+#: no shield, the paper's transport hull.
 PAPER = (
     "controller.guidance.enabled=false",
     "controller.restart=false",
     "controller.envelop.done_in_loop=false",
     "controller.shield.margin=0",
+    "controller.transport.bight=false",
 )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -210,6 +211,25 @@ def test_divergence_raises_a_clear_error(base, tmp_path, monkeypatch):
     with _world(base) as world:
         world.data.qvel[:] = 1e12
         with pytest.raises(SimulationDiverged, match="diverged"):
+            world.step(np.zeros(4))
+
+
+def test_an_inertia_warning_alone_is_recorded_not_a_divergence(base, tmp_path, monkeypatch):
+    """MuJoCo 4 raises mjWARN_INERTIA when the flex's M + K solve stops a hair short of its
+    tolerance (hard_033: a relative residual of 3e-10, once, and the run went on to
+    deliver). The warning is counted as MuJoCo counts it, in its warning statistics: one
+    more INERTIA is kept in the truth's warnings; one more bad acceleration still ends
+    the run."""
+    monkeypatch.chdir(tmp_path)
+    inertia = int(mujoco.mjtWarning.mjWARN_INERTIA)
+    with _world(base) as world:
+        world.data.warning[inertia].number += 1
+        world.step(np.zeros(4))
+        assert world.truth().warnings == ("mjWARN_INERTIA",)
+        world.step(np.zeros(4))
+        assert world.truth().warnings == ()
+        world.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number += 1
+        with pytest.raises(SimulationDiverged, match="mjWARN_BADQACC"):
             world.step(np.zeros(4))
 
 

@@ -229,6 +229,8 @@ class GroundTruth:
             of the tube or a robot into an object, obstacle or wall (m, >= 0).
         robot_lateral_speed: the largest |sideways speed| of each robot over the
             previous control step (m/s).
+        warnings: the simulator's warnings of the previous control step that did not
+            end the run (names; MuJoCo's ``mjWARN_INERTIA`` with a finite state).
     """
 
     t: float
@@ -239,6 +241,7 @@ class GroundTruth:
     contacts: dict[str, bool]
     penetration: float
     robot_lateral_speed: np.ndarray
+    warnings: tuple[str, ...] = ()
 
 
 class Stage(StrEnum):

@@ -556,6 +556,7 @@ def _log_step(log: _Records, obs, stage, u, rec, truth, pe_tube, pe_obj) -> None
             "clearance": truth.clearance,
             "contacts": truth.contacts,
             "penetration": truth.penetration,
+            "warnings": list(truth.warnings),
         }
     log.write(r)
 

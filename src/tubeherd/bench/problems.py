@@ -326,7 +326,10 @@ def build_problem(p: RecordedProblem, **kwargs: Any) -> EnvelopingProblem | Tran
     """The problem object a recorded call was made on (``kwargs`` go to its constructor:
     ``solver``, ``jit``, ...)."""
     s = p.setup
-    ctrl = ControllerSettings.model_validate(s["controller"])
+    controller = dict(s["controller"])
+    # Settings added after a problem was recorded are what the problem was made without.
+    controller["transport"] = {"bight": False, **controller.get("transport", {})}
+    ctrl = ControllerSettings.model_validate(controller)
     robots = Robots.model_validate(s["robots"])
     arena = Rect(*s["arena"])
     if p.kind == "envelop":

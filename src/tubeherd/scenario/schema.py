@@ -465,6 +465,13 @@ class TransportSettings(_Model):
     safe_margin: PositiveFloat = Field(
         0.10, description="d_min of eq. (24), m; larger than in (20)"
     )
+    bight: bool = Field(
+        True,
+        description="conv_t of (24) also holds the tube's bight, the loop's far side "
+        "p_t + (r_t + 5 mm) along the way from the robots' midpoint through p_t, so that "
+        "the tube and the object's far half keep d_min from the obstacles too; false: the "
+        "paper's triangle {chi_1, p_t, chi_2}",
+    )
     escape_patience: Annotated[int, Field(ge=1)] = Field(
         3,
         description="control periods in a row with the object outside the tube's loop "

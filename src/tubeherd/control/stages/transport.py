@@ -38,7 +38,10 @@ from tubeherd.model.kinematics import R_R, max_robot_distance, relative_orientat
 from tubeherd.planning.guidance import Guide, Progress, disc_polygon
 from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
 
-__all__ = ["TransportController", "TransportProblem", "object_in_loop"]
+__all__ = ["TransportController", "TransportProblem", "object_in_loop", "tube_bight"]
+
+#: The tube's bight lies this far beyond the object's circle (the tube's radius and play), m.
+BIGHT_GAP = 0.005
 
 
 class TransportProblem(ShootingProblem):
@@ -94,7 +97,7 @@ class TransportProblem(ShootingProblem):
         self.avoidance = make_avoidance(
             controller.avoidance,
             slots=slots,
-            n_points=3,
+            n_points=4 if s.bight else 3,
             d_min=s.safe_margin,
             obstacle_range=controller.obstacle_range,
         )
@@ -119,10 +122,21 @@ class TransportProblem(ShootingProblem):
             Term(
                 "F_o",
                 w["F_o"],
-                ca.vertcat(*avoidance_residuals(self.avoidance, [chi1, p_t, chi2], z), ca.SX(0, 1)),
+                ca.vertcat(
+                    *avoidance_residuals(self.avoidance, self.hull(chi1, chi2, p_t), z), ca.SX(0, 1)
+                ),
             ),
             Term("F_w", w["F_w"], self._wall_residuals(p_t)),
         ]
+
+    def hull(self, chi1, chi2, p_t, r_t=None) -> list:  # noqa: ANN001 - SX or arrays
+        """The points whose hull conv_t is kept d_min from the obstacles by (24): the
+        paper's {chi_1, p_t, chi_2} and, with ``controller.transport.bight``, the tube's
+        bight (:func:`tube_bight`)."""
+        points = [chi1, p_t, chi2]
+        if self.settings.bight:
+            points.append(tube_bight(chi1, chi2, p_t, self._r_t if r_t is None else r_t))
+        return points
 
     def _wall_residuals(self, p_t: ca.SX, r_t: ca.SX | None = None) -> ca.SX:
         """The wall term of the transport, on the object's circle only. The robots' rims
@@ -473,7 +487,7 @@ class TransportController(MPCController):
         n_obs = self.last.n_obstacles if self.last else 0
         solved = self._due() or bool(note)
         if solved:
-            points = np.vstack([obs.chi[0], p_t, obs.chi[1]])
+            points = np.vstack(self.problem.hull(obs.chi[0], obs.chi[1], p_t, r_t))
             obstacles = self.problem.avoidance.feedback(points, obs.obstacles)
             delta = self._relaxation(obs, p_t)
             if delta > 0:
@@ -502,3 +516,12 @@ class TransportController(MPCController):
         return self._record(
             solved, res, fallback, "p_t", **fields, n_obstacles=n_obs, target=target, note=note
         )
+
+
+def tube_bight(chi1, chi2, p_t, r_t):  # noqa: ANN001 - CasADi SX or NumPy arrays
+    """The far side of the tube's loop round the object: p_t + (r_t + BIGHT_GAP) along
+    the way from the robots' midpoint through p_t. The triangle {chi_1, p_t, chi_2} of
+    (24) ends at p_t, so without it the loop's far side (and the object's own far half)
+    may touch an obstacle that the hull keeps d_min from."""
+    d = p_t - 0.5 * (chi1 + chi2)
+    return p_t + (r_t + BIGHT_GAP) * d / (d[0] ** 2 + d[1] ** 2 + 1e-6) ** 0.5

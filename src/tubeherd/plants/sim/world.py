@@ -27,6 +27,11 @@ from tubeherd.scenario.schema import Scenario
 __all__ = ["PAIRS", "GroundTruth", "SimulationDiverged", "World"]
 
 
+#: MuJoCo warnings that do not end a run while the state stays finite (see
+#: ``World._check_divergence``).
+_TOLERATED = frozenset({int(mujoco.mjtWarning.mjWARN_INERTIA)})
+
+
 class SimulationDiverged(PlantFault):
     """MuJoCo reported instability (its warning counters rose or the state is not finite)."""
 
@@ -104,6 +109,7 @@ class World:
         ]
         self._pieces_local = self.layout.object_pieces
         self._warnings = np.zeros(len(self.data.warning), dtype=int)
+        self._tolerated: tuple[str, ...] = ()
         self.reset(0)
 
     # ------------------------------------------------------------------ protocol
@@ -222,6 +228,7 @@ class World:
             contacts=dict(self._contacts),
             penetration=self._penetration,
             robot_lateral_speed=self._lateral.copy(),
+            warnings=self._tolerated,
         )
 
     def close(self) -> None:
@@ -283,11 +290,19 @@ class World:
                 lateral[i] = lat
 
     def _check_divergence(self) -> None:
+        """Raise on a MuJoCo warning or a non-finite state. ``mjWARN_INERTIA`` alone is
+        kept in ``_tolerated`` instead: MuJoCo 4 also issues it when the flex's M + K
+        solve stops a hair short of its tolerance (hard_033 with the bight: a relative
+        residual of 3e-10, once, and the run went on to deliver); a truly singular
+        inertia shows as a bad acceleration or state, which still raise."""
         d = self.data
         counts = np.array(d.warning.number)
-        if np.any(counts > self._warnings) or not np.all(np.isfinite(d.qpos)):
-            bad = [mujoco.mjtWarning(i).name for i in np.flatnonzero(counts > self._warnings)]
-            self._warnings = counts
+        new = np.flatnonzero(counts > self._warnings)
+        self._warnings = counts
+        self._tolerated = tuple(mujoco.mjtWarning(i).name for i in new if i in _TOLERATED)
+        new = [i for i in new if i not in _TOLERATED]
+        if new or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            bad = [mujoco.mjtWarning(i).name for i in new]
             raise SimulationDiverged(
                 f"the simulation diverged by t = {d.time:.3f} s (MuJoCo warnings: "
                 f"{', '.join(bad) or 'non-finite state'}); try a smaller simulation.timestep"
