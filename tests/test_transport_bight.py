@@ -39,6 +39,14 @@ def test_the_bight_is_the_loops_far_side():
         assert ax * by - ay * bx == pytest.approx(0.0, abs=1e-12)
 
 
+def test_the_bight_stays_finite_with_the_object_at_the_robots_midpoint():
+    """p_t on the robots' chord (the object out of the loop): the regulariser keeps the
+    point finite, at p_t, where the way from the midpoint has no direction."""
+    chi1, chi2, r_t = np.array([0.3, 0.2]), np.array([0.5, 0.2]), 0.04
+    h = tube_bight(chi1, chi2, 0.5 * (chi1 + chi2), r_t)
+    assert np.all(np.isfinite(h)) and h == pytest.approx([0.4, 0.2], abs=1e-12)
+
+
 @pytest.mark.parametrize("bight", [False, True])
 def test_the_obstacle_term_covers_the_bight(bight):
     """A converged transport plan past a box: the solver's F_o is (24) with the bump (20)

@@ -66,7 +66,9 @@ def test_a_transport_facing_a_wall_converges_without_the_robots_term(scene):
     robots, p_t, r_t = np.array(st["robots"]), np.array(st["p_t"]), st["r_t"]
 
     def solve(P):
-        fb = P.avoidance.feedback(np.vstack([robots[0, :2], p_t, robots[1, :2]]), obstacles)
+        fb = P.avoidance.feedback(
+            np.vstack(P.hull(robots[0, :2], robots[1, :2], p_t, r_t)), obstacles
+        )
         return P.solve(robots, p_t, np.array(st["J_t"]), np.array(st["target"]), r_t, fb)
 
     res = solve(_problem(sc))

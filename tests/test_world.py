@@ -11,6 +11,7 @@ import pytest
 from tubeherd.model.geometry import polygon_area
 from tubeherd.plants.sim import SimulationDiverged, World
 from tubeherd.plants.sim.drive import drive_duration, scripted_command
+from tubeherd.plants.sim.world import INERTIA_STEPS
 from tubeherd.scenario import load_scenario, parse_scenario
 
 from .conftest import SCENARIOS
@@ -219,7 +220,7 @@ def test_an_inertia_warning_alone_is_recorded_not_a_divergence(base, tmp_path, m
     tolerance (hard_033: a relative residual of 3e-10, once, and the run went on to
     deliver). The warning is counted as MuJoCo counts it, in its warning statistics: one
     more INERTIA is kept in the truth's warnings; one more bad acceleration still ends
-    the run."""
+    the run, and so does an INERTIA in INERTIA_STEPS control steps in a row."""
     monkeypatch.chdir(tmp_path)
     inertia = int(mujoco.mjtWarning.mjWARN_INERTIA)
     with _world(base) as world:
@@ -230,6 +231,15 @@ def test_an_inertia_warning_alone_is_recorded_not_a_divergence(base, tmp_path, m
         assert world.truth().warnings == ()
         world.data.warning[int(mujoco.mjtWarning.mjWARN_BADQACC)].number += 1
         with pytest.raises(SimulationDiverged, match="mjWARN_BADQACC"):
+            world.step(np.zeros(4))
+    # one that persists, INERTIA_STEPS control steps in a row, is a divergence
+    with _world(base) as world:
+        for k in range(INERTIA_STEPS):
+            world.data.warning[inertia].number += 1
+            if k < INERTIA_STEPS - 1:
+                world.step(np.zeros(4))
+                assert world.truth().warnings == ("mjWARN_INERTIA",)
+        with pytest.raises(SimulationDiverged, match="mjWARN_INERTIA"):
             world.step(np.zeros(4))
 
 

@@ -32,7 +32,7 @@ class AvoidanceMethod(ABC):
         Obstacles the problem considers at once; unused slots are switched off.
     n_points : int
         System points h_i per stage: m + 2 for (19) ({chi_1, q_1..q_m, chi_2}), 3 for
-        (24) ({chi_1, p_t, chi_2}).
+        (24) ({chi_1, p_t, chi_2}), 4 with the tube's bight.
     d_min : float
         The safe margin of (20) or (24), m.
     obstacle_range : float

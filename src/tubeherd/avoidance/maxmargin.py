@@ -5,7 +5,7 @@ piece is a point set ``O``. The max-margin method separates the two by the hyper
 ``H_+`` and ``H_-`` of the quadratic programme (16), computed from feedback before each
 solve and held over the horizon; the MPC then penalises the predicted system points
 ``h_i`` that come closer than ``d_min`` to ``H_-`` with the bump (20) of the distance
-(21), summed as in (19) (and (24) over the transport triangle).
+(21), summed as in (19) (and (24) over the transport triangle and the tube's bight).
 """
 
 from __future__ import annotations

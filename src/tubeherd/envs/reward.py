@@ -24,7 +24,8 @@ adds up to the task's progress, so stalling, or ending the episode early, earns 
 The penalty terms are the MPC's own, with the scenario's weights alpha of the stage
 (``controller.envelop`` or ``controller.transport``): F_u = u^T Q_u u; F_t of (15) with
 r_0 = r_t (markers) and r_t + r_e (robots) about p_t; F_o = sum over the system's points
-(conv of (19), conv_t of (24)) and the obstacle pieces of the bump (20) of the point's
+(conv of (19), conv_t of (24) with the tube's bight when ``controller.transport.bight``)
+and the obstacle pieces of the bump (20) of the point's
 distance to the piece, with the stage's d_min (the paper's d(h_i) is the distance to the
 max-margin hyperplane, which needs a QP per obstacle; the distance to the piece itself is
 what that hyperplane bounds). C is the metres by which the robots lie outside
@@ -46,6 +47,7 @@ import numpy as np
 from tubeherd.avoidance.maxmargin import bump
 from tubeherd.control.mpc import terms
 from tubeherd.control.mpc.controller import fill_markers, inner_arena, object_circle
+from tubeherd.control.stages.transport import tube_bight
 from tubeherd.core import Command, Observation, Stage
 from tubeherd.runner import DONE
 from tubeherd.scenario.schema import Scenario
@@ -154,6 +156,7 @@ class Reward:
         ).ravel()
         return {
             "p_t": p_t,
+            "r_t": r_t,
             "q": q,
             "d_env": np.sqrt(F_d),
             "steer": steer,
@@ -187,13 +190,15 @@ class Reward:
         )
         return max(lo - d, 0.0) + max(d - hi, 0.0) + float(out.sum())
 
-    def _obstacle(
-        self, obs: Observation, stage: str, q: np.ndarray, p_t: np.ndarray, distances: Any
-    ) -> float:
+    def _obstacle(self, obs: Observation, stage: str, p: dict[str, Any], distances: Any) -> float:
         if not obs.obstacles:
             return 0.0
+        q, p_t = p["q"], p["p_t"]
         if stage == Stage.TRANSPORT:
-            pts, d_min = np.vstack([obs.chi[0], p_t, obs.chi[1]]), self.tr.safe_margin
+            hull = [obs.chi[0], p_t, obs.chi[1]]
+            if self.tr.bight:
+                hull.append(tube_bight(obs.chi[0], obs.chi[1], p_t, p["r_t"]))
+            pts, d_min = np.vstack(hull), self.tr.safe_margin
         else:
             pts, d_min = np.vstack([obs.chi[0], q, obs.chi[1]]), self.env.safe_margin
         return float(np.sum(bump(distances(pts), d_min)))
@@ -239,7 +244,7 @@ class Reward:
         phi = self.potential(obs, stage, p)
         F_u = p["F_u"][Stage.TRANSPORT if stage_before == Stage.TRANSPORT else Stage.ENVELOP]
         enveloping = stage_before == Stage.ENVELOP
-        F_o = self._obstacle(obs, stage_before, p["q"], p["p_t"], distances)
+        F_o = self._obstacle(obs, stage_before, p, distances)
         parts = {
             "progress": w.progress * (phi - self._phi),
             "effort": -self.dt * w.effort * a.alpha_u * F_u,

@@ -2,7 +2,8 @@
 
 The transport system (the robots and the enveloped object, a flexible triangle
 {chi_1, p_t, chi_2}) drags the object's centre p_t to the receptacle's centre T_z under
-the pulling constraint (22f), avoiding obstacles with (24).
+the pulling constraint (22f), avoiding obstacles with (24) over that triangle and, with
+``controller.transport.bight``, the tube's bight beyond the object (:func:`tube_bight`).
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ from tubeherd.scenario.schema import ControllerSettings, Robots, Scenario
 
 __all__ = ["TransportController", "TransportProblem", "object_in_loop", "tube_bight"]
 
-#: The tube's bight lies this far beyond the object's circle (the tube's radius and play), m.
+#: The tube's bight lies this far beyond the object's circle, m: the default tube's
+#: radius (3 mm) and 2 mm of play.
 BIGHT_GAP = 0.005
 
 
@@ -49,7 +51,7 @@ class TransportProblem(ShootingProblem):
 
     State per stage ``[robot1, robot2, p_t]`` (8), input ``u = [v1, w1, v2, w2]``;
     p_t[k+1] = p_t[k] + J_t (psi[k+1] - psi[k]) (eq. 6). Objective (22a) with (8), (23)
-    toward T_z and (24) over ``{chi_1, p_t, chi_2}`` with ``controller.transport``'s
+    toward T_z and (24) over :meth:`hull` (``{chi_1, p_t, chi_2}``, and the bight) with ``controller.transport``'s
     safe margin. Constraints (22b)-(22e) (the object centre inside the arena less r_t)
     and the pulling constraint (22f), y_t^b[k+1] >= 0 for k = 0..N-1.
 
@@ -192,7 +194,7 @@ class TransportProblem(ShootingProblem):
         r_t : float
             Object radius; the object centre is kept r_t inside the arena (22e).
         obstacles : sequence
-            The avoidance method's feedback for the points ``[chi_1, p_t, chi_2]``.
+            The avoidance method's feedback for the points of :meth:`hull`.
         weights : dict, optional
             Overrides of ``alpha_u``, ``alpha_d``, ``alpha_o``.
         warm, shift
@@ -522,6 +524,8 @@ def tube_bight(chi1, chi2, p_t, r_t):  # noqa: ANN001 - CasADi SX or NumPy array
     """The far side of the tube's loop round the object: p_t + (r_t + BIGHT_GAP) along
     the way from the robots' midpoint through p_t. The triangle {chi_1, p_t, chi_2} of
     (24) ends at p_t, so without it the loop's far side (and the object's own far half)
-    may touch an obstacle that the hull keeps d_min from."""
+    may touch an obstacle that the hull keeps d_min from. The way has a direction while
+    the object is in the loop, behind the robots' chord; on the chord (the object out of
+    the loop) the 1e-6 under the square root keeps the point finite, at p_t."""
     d = p_t - 0.5 * (chi1 + chi2)
     return p_t + (r_t + BIGHT_GAP) * d / (d[0] ** 2 + d[1] ** 2 + 1e-6) ** 0.5

@@ -27,9 +27,10 @@ from tubeherd.scenario.schema import Scenario
 __all__ = ["PAIRS", "GroundTruth", "SimulationDiverged", "World"]
 
 
-#: MuJoCo warnings that do not end a run while the state stays finite (see
-#: ``World._check_divergence``).
+#: MuJoCo warnings that do not end a run while the state stays finite and they do not
+#: come in INERTIA_STEPS control steps in a row (see ``World._check_divergence``).
 _TOLERATED = frozenset({int(mujoco.mjtWarning.mjWARN_INERTIA)})
+INERTIA_STEPS = 3
 
 
 class SimulationDiverged(PlantFault):
@@ -110,6 +111,7 @@ class World:
         self._pieces_local = self.layout.object_pieces
         self._warnings = np.zeros(len(self.data.warning), dtype=int)
         self._tolerated: tuple[str, ...] = ()
+        self._tolerated_run = 0
         self.reset(0)
 
     # ------------------------------------------------------------------ protocol
@@ -141,7 +143,9 @@ class World:
         self._reset_step_stats()
         for _ in range(round(sc.simulation.settle_time / m.opt.timestep)):
             self._physics_step()
+        self._tolerated_run = 0
         self._check_divergence()
+        self._tolerated, self._tolerated_run = (), 0  # the settling's are not a step's
         d.time = 0.0
         self._reset_step_stats()
         return self.observe()
@@ -291,21 +295,23 @@ class World:
 
     def _check_divergence(self) -> None:
         """Raise on a MuJoCo warning or a non-finite state. ``mjWARN_INERTIA`` alone is
-        kept in ``_tolerated`` instead: MuJoCo 4 also issues it when the flex's M + K
-        solve stops a hair short of its tolerance (hard_033 with the bight: a relative
-        residual of 3e-10, once, and the run went on to deliver); a truly singular
-        inertia shows as a bad acceleration or state, which still raise."""
+        kept in ``_tolerated`` instead, unless it comes in ``INERTIA_STEPS`` control steps
+        in a row: MuJoCo 4 also issues it when the flex's M + K solve stops a hair short
+        of its tolerance (hard_033 with the bight: a relative residual of 3e-10, once,
+        and the run went on to deliver); a truly singular inertia shows as a bad
+        acceleration or state, or persists, and raises."""
         d = self.data
         counts = np.array(d.warning.number)
         new = np.flatnonzero(counts > self._warnings)
         self._warnings = counts
         self._tolerated = tuple(mujoco.mjtWarning(i).name for i in new if i in _TOLERATED)
-        new = [i for i in new if i not in _TOLERATED]
-        if new or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-            bad = [mujoco.mjtWarning(i).name for i in new]
+        self._tolerated_run = self._tolerated_run + 1 if self._tolerated else 0
+        bad = [int(i) for i in new if i not in _TOLERATED or self._tolerated_run >= INERTIA_STEPS]
+        if bad or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            names = [mujoco.mjtWarning(i).name for i in new]
             raise SimulationDiverged(
                 f"the simulation diverged by t = {d.time:.3f} s (MuJoCo warnings: "
-                f"{', '.join(bad) or 'non-finite state'}); try a smaller simulation.timestep"
+                f"{', '.join(names) or 'non-finite state'}); try a smaller simulation.timestep"
             )
 
     def _record_contacts(self) -> None:
