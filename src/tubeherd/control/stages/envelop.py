@@ -35,6 +35,7 @@ from tubeherd.control.mpc.transcription import (
     robots_state,
 )
 from tubeherd.control.stages.draw import Drawer, DrawPlan, scenario_draw
+from tubeherd.control.stages.nudge import Nudger, plan_nudge
 from tubeherd.core import Command, Observation, Rect, Stage
 from tubeherd.model.estimation import marker_prior
 from tubeherd.model.geometry import points_in_polygon
@@ -353,6 +354,10 @@ class EnvelopingController(MPCController):
 
     #: Draws tried per entry into the stage, at most.
     DRAWS = 2
+    #: Nudges out of a standstill per approach direction, at most.
+    NUDGES = 2
+    #: A standstill: neither robot moved ``STILL_MOTION`` m in the last ``STILL_TIME`` s.
+    STILL_TIME, STILL_MOTION = 5.0, 0.005
 
     name = Stage.ENVELOP
     outcome = "enveloped"
@@ -379,6 +384,7 @@ class EnvelopingController(MPCController):
         self.progress = Progress(g.deadlock_time, g.deadlock_progress)
         self.deadlocks: list[dict[str, Any]] = []
         self.draws: list[dict[str, Any]] = []
+        self.nudges: list[dict[str, Any]] = []
         self._reset_phase()
 
     def _reset_phase(self) -> None:
@@ -395,6 +401,9 @@ class EnvelopingController(MPCController):
         self._drawer: Drawer | None = None
         self._draw_tries = 0
         self._mouth = False  # dead-locked with the object in the loop's mouth
+        self._nudger: Nudger | None = None
+        self._nudged = 0  # nudges at the approach direction self._u
+        self._trail: list[tuple[float, np.ndarray]] = []  # (t, chi) over STILL_TIME
 
     def reset(self) -> None:
         super().reset()
@@ -458,6 +467,7 @@ class EnvelopingController(MPCController):
             "final_theta_rad": None if e is None else e[1],
             "deadlocks": list(self.deadlocks),
             "draws": list(self.draws),
+            "nudges": list(self.nudges),
         }
 
     def _retry_weights(self) -> dict[str, float]:
@@ -603,6 +613,50 @@ class EnvelopingController(MPCController):
                 return False
         return True
 
+    # -------------------------------------------------------------- the nudge
+
+    def _still(self) -> bool:
+        """Neither robot moved ``STILL_MOTION`` in the last ``STILL_TIME`` s."""
+        t0, chi0 = self._trail[0]
+        t1, chi1 = self._trail[-1]
+        return (
+            t1 - t0 >= self.STILL_TIME - 1e-9
+            and float(np.linalg.norm(chi1 - chi0, axis=1).max()) < self.STILL_MOTION
+        )
+
+    def _start_nudge(self, obs: Observation, goal: np.ndarray) -> bool:
+        """Plan a nudge toward ``goal`` (:func:`plan_nudge`, the object's hull one of
+        the pieces kept clear) and start it; False when none has room."""
+        q = fill_markers(obs.markers, obs.chi, None)
+        hull = obs.object_outline[ConvexHull(obs.object_outline).vertices]
+        plan = plan_nudge(
+            obs.chi, q, goal, obs.arena, (*obs.obstacles, hull), self.scenario.robots.radius
+        )
+        if plan is None:
+            return False
+        r = self.scenario.robots
+        self._nudger = Nudger(plan, obs.t, 0.5 * r.v_max, r.w_max)
+        self._nudged += 1
+        self.nudges.append(
+            {"t": obs.t, "u": [round(float(x), 3) for x in plan.u], "length": plan.length}
+        )
+        return True
+
+    def _nudge_step(self, obs: Observation, **fields: Any) -> Command | None:
+        """The nudge's command while one runs, else None."""
+        if self._nudger is None:
+            return None
+        note = ""
+        u = self._nudger.command(obs.t, obs.robots)
+        if self._nudger.done:
+            self.nudges[-1].update(t_end=obs.t, held=self._nudger.held)
+            note = "the nudge was held" if self._nudger.held else "nudged"
+            self._nudger = None
+            self.progress.reset()
+            self._planned_at = -np.inf  # replan the route from here
+        fields.update(alpha_theta=0.0, steer_active=False, n_obstacles=0)
+        return self._scripted(u, phase="nudge", note=note, **fields)
+
     def _draw_step(self, obs: Observation, **fields: Any) -> Command | None:
         """The draw's command while one runs, else None. A pending draw (its approach
         done, the paper's MPC enveloping toward the wall) starts when the robots are
@@ -696,6 +750,8 @@ class EnvelopingController(MPCController):
                 if choice is None:
                     self.phase, self._draw_d = "envelop", None  # the paper's MPC
                     return p_t, s.object_margin, "no approach pose has room: envelop directly"
+                if self._u is None or choice[0] @ self._u < 1.0 - 1e-9:
+                    self._nudged = 0
                 self._u, self._approach = choice
             A = self._approach
             if np.linalg.norm(p_v - A) <= g.approach_tolerance and theta <= g.approach_theta:
@@ -712,10 +768,22 @@ class EnvelopingController(MPCController):
                         self.phase, self._draw_since = "envelop", obs.t
                         self.progress.reset()
                         return p_t, s.object_margin, "dead-lock at the approach point: envelop"
+                    carrot = self._carrot(p_v)
+                    if (
+                        self._still()
+                        and self._nudged < self.NUDGES
+                        and self._start_nudge(obs, carrot)
+                    ):
+                        self.progress.reset()
+                        return (
+                            carrot,
+                            g.approach_margin,
+                            "dead-lock standing still: a nudge toward the carrot",
+                        )
                     self._bad.append(self._u)
                     self._approach, self._draw_d = None, None  # a draw's approach too
                     self.progress.reset()
-                    return self._carrot(p_v), g.approach_margin, "dead-lock: a new approach"
+                    return carrot, g.approach_margin, "dead-lock: a new approach"
                 return self._carrot(p_v), g.approach_margin, note
         # enveloping: p_v to p_t (a pending draw has its own patience, see _draw_step)
         if self._draw_d is None and self.progress.update(obs.t, float(np.linalg.norm(p_v - p_t))):
@@ -769,9 +837,15 @@ class EnvelopingController(MPCController):
                 n_obstacles=0,
                 phase=self.phase,
             )
+        self._trail.append((obs.t, chi.copy()))
+        while len(self._trail) > 1 and self._trail[1][0] <= obs.t - self.STILL_TIME + 1e-9:
+            self._trail.pop(0)
         drawn = self._draw_step(obs, p_t=p_t, r_t=r_t, distance=distance, theta=theta)
         if drawn is not None:
             return drawn
+        nudged = self._nudge_step(obs, p_t=p_t, r_t=r_t, distance=distance, theta=theta)
+        if nudged is not None:
+            return nudged
         target, margin, note = self._target(obs, p_v, p_t, r_t, theta)
         note = "; ".join(x for x in (relabelled, note) if x)
         steer = distance < s.d_a or (self.phase == "approach" and self.guidance.enabled)
