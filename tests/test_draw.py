@@ -305,6 +305,38 @@ def test_an_approach_stalled_at_its_point_envelops_from_there(off, phase):
         assert pending[k] is None  # dropped: the next search is any direction's
 
 
+def test_an_approach_dead_locked_standing_still_is_nudged_before_it_is_dropped():
+    """The same dead-lock 0.2 m from A, the robots still for the last 5 s: a nudge
+    toward the carrot starts (recorded in ``nudges``), the direction is not marked
+    bad and the approach is kept; the nudge drives both robots the same way."""
+    from tubeherd.control import EnvelopingController
+    from tubeherd.model.kinematics import virtual_center
+
+    sc = load_scenario("wall_pinned", ["controller.guidance.replan_period=1000"])
+    c = EnvelopingController(sc)
+    plant = make_plant(sc)
+    obs = plant.reset(0)
+    plant.close()
+    p_t, r_t = minimum_enclosing_circle(obs.object_outline)
+    p_v = virtual_center(obs.chi, obs.markers)
+    c._target(obs, p_v, p_t, r_t, 0.9)
+    c._approach = p_v + np.array([0.2, 0.0])
+    dt = sc.simulation.control_period
+    notes = []
+    for k in range(1, round(sc.controller.guidance.deadlock_time / dt) + 2):
+        c._trail = [(k * dt - 5.0, obs.chi.copy()), (k * dt, obs.chi.copy())]
+        notes.append(c._target(replace(obs, t=k * dt), p_v, p_t, r_t, 0.9)[2])
+    assert "dead-lock standing still: a nudge toward the carrot" in notes
+    assert "dead-lock: a new approach" not in notes
+    assert c.phase == "approach" and c._bad == [] and c._approach is not None
+    assert len(c.deadlocks) == 1 and len(c.nudges) == 1 and c._nudger is not None
+    plan = c._nudger.plan
+    np.testing.assert_allclose(plan.end - obs.chi, [plan.length * plan.u] * 2, atol=1e-12)
+    carrot = c._carrot(p_v)
+    way = (carrot - obs.chi.mean(axis=0)) / np.linalg.norm(carrot - obs.chi.mean(axis=0))
+    assert plan.u @ way >= 0.3
+
+
 @pytest.mark.parametrize("swapped", [False, True])
 def test_a_scripted_command_is_recorded_as_unplanned_in_the_robots_order(swapped):
     """A draw's command (no solve): recorded with no result, no attempt and no

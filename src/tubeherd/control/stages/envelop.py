@@ -616,7 +616,10 @@ class EnvelopingController(MPCController):
     # -------------------------------------------------------------- the nudge
 
     def _still(self) -> bool:
-        """Neither robot moved ``STILL_MOTION`` in the last ``STILL_TIME`` s."""
+        """Neither robot moved ``STILL_MOTION`` in the last ``STILL_TIME`` s (the
+        poses :meth:`step` saw)."""
+        if not self._trail:
+            return False
         t0, chi0 = self._trail[0]
         t1, chi1 = self._trail[-1]
         return (
