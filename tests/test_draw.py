@@ -266,12 +266,10 @@ def test_a_mission_draws_the_wall_pinned_object_off_and_delivers_it(tmp_path):
     assert s["times"]["total_s"] < 120.0
 
 
-@pytest.mark.parametrize(("off", "phase"), [(0.03, "envelop"), (0.2, "approach")])
-def test_an_approach_stalled_at_its_point_envelops_from_there(off, phase):
-    """No progress for deadlock_time: within approach_tolerance (6 cm) of A, the open
-    side still short of approach_theta, the enveloping starts from there (a pending
-    draw kept); further off, the direction is marked bad and another approach is
-    planned (a pending draw dropped, else its approach would be planned again)."""
+def _approaching_wall_pinned():
+    """wall_pinned's enveloping controller with an approach planned from the start
+    (routes never replanned): the scenario, the controller, the first observation,
+    p_v, p_t and r_t."""
     from tubeherd.control import EnvelopingController
     from tubeherd.model.kinematics import virtual_center
 
@@ -283,6 +281,16 @@ def test_an_approach_stalled_at_its_point_envelops_from_there(off, phase):
     p_t, r_t = minimum_enclosing_circle(obs.object_outline)
     p_v = virtual_center(obs.chi, obs.markers)
     c._target(obs, p_v, p_t, r_t, 0.9)  # plans an approach
+    return sc, c, obs, p_v, p_t, r_t
+
+
+@pytest.mark.parametrize(("off", "phase"), [(0.03, "envelop"), (0.2, "approach")])
+def test_an_approach_stalled_at_its_point_envelops_from_there(off, phase):
+    """No progress for deadlock_time: within approach_tolerance (6 cm) of A, the open
+    side still short of approach_theta, the enveloping starts from there (a pending
+    draw kept); further off, the direction is marked bad and another approach is
+    planned (a pending draw dropped, else its approach would be planned again)."""
+    sc, c, obs, p_v, p_t, r_t = _approaching_wall_pinned()
     assert c.phase == "approach" and c._u is not None
     u = c._u.copy()
     c._approach = p_v + np.array([off, 0.0])
@@ -309,17 +317,7 @@ def test_an_approach_dead_locked_standing_still_is_nudged_before_it_is_dropped()
     """The same dead-lock 0.2 m from A, the robots still for the last 5 s: a nudge
     toward the carrot starts (recorded in ``nudges``), the direction is not marked
     bad and the approach is kept; the nudge drives both robots the same way."""
-    from tubeherd.control import EnvelopingController
-    from tubeherd.model.kinematics import virtual_center
-
-    sc = load_scenario("wall_pinned", ["controller.guidance.replan_period=1000"])
-    c = EnvelopingController(sc)
-    plant = make_plant(sc)
-    obs = plant.reset(0)
-    plant.close()
-    p_t, r_t = minimum_enclosing_circle(obs.object_outline)
-    p_v = virtual_center(obs.chi, obs.markers)
-    c._target(obs, p_v, p_t, r_t, 0.9)
+    sc, c, obs, p_v, p_t, r_t = _approaching_wall_pinned()
     c._approach = p_v + np.array([0.2, 0.0])
     dt = sc.simulation.control_period
     notes = []
