@@ -266,8 +266,10 @@ def test_a_restart_is_two_solver_calls_each_counted_and_logged(ctrl):
 
     from tubeherd.control.mpc.controller import SolveRecord
 
-    first = replace(_result(0, True), other=(False, "iteration limit", 25, 0.02), restarted=True)
-    second = replace(_result(100, True), other=(True, "ok", 12, 0.03), restarted=False)
+    first = replace(
+        _result(0, True), others=((False, "iteration limit", 25, 0.02),), restarted=True
+    )
+    second = replace(_result(100, True), others=((True, "ok", 12, 0.03),), restarted=False)
     _steps(ctrl, Script(first, second), N_S + 1)
     s = ctrl.stats
     assert (s.restarts, s.restarts_kept, s.n_solves) == (2, 1, 4)

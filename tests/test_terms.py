@@ -215,6 +215,37 @@ def test_grad_F_theta_matches_automatic_differentiation(m):
 
 
 @pytest.mark.parametrize("m", [1, 3, 5])
+def test_grad_F_theta_with_a_fixed_facing_matches_automatic_differentiation(m):
+    """With r_1 the approach's fixed direction u, q_M and p_t drop out of (12)."""
+    rng = np.random.default_rng(30 + m)
+    M = (m - 1) // 2
+    psi = ca.SX.sym("psi", 4)
+    for chi, q, p_t, J in _configs(rng, m, 5):
+        u = rng.normal(size=2)
+        u /= np.linalg.norm(u)
+        psi0 = chi.reshape(4)
+        q_M = q[M] + ca.mtimes(ca.DM(J[2 * M : 2 * M + 2, :]), psi - psi0)
+        r = terms.residual_steer(psi[0:2], psi[2:4], q_M, p_t, eps=0.0, facing=(1.0, u))
+        jac = ca.Function("j", [psi], [ca.jacobian(ca.sumsqr(r) - 1, psi)])(psi0)
+        got = terms.grad_F_theta(chi, q[M], p_t, J, m, facing=u)
+        np.testing.assert_allclose(got, np.asarray(jac).reshape(2, 2), atol=1e-9)
+
+
+def test_a_fixed_facing_is_minus_cos_of_the_open_side_to_u_and_blind_to_translation():
+    """F_theta with facing (1, u) = -cos of the angle between r_2 (10) and u, whatever
+    q_M, p_t and a common shift of the robots; facing (0, u) is the paper's (5)."""
+    u = np.array([np.cos(0.3), np.sin(0.3)])
+    chi1, chi2 = np.array([0.1, 0.0]), np.array([-0.1, 0.0])  # r_2 = R_r (0.2, 0) = (0, 0.2)
+    for shift in ([0.0, 0.0], [0.37, -0.21]):
+        for q_M, p_t in (([0.0, -0.1], [0.5, 0.5]), ([0.2, 0.3], [-0.4, 0.1])):
+            c1, c2 = chi1 + shift, chi2 + shift
+            f = value(terms.residual_steer(c1, c2, q_M, p_t, facing=(1.0, u)), offset=1.0)
+            assert f == pytest.approx(-np.sin(0.3), abs=1e-9)  # cos(pi/2 - 0.3)
+            off = value(terms.residual_steer(c1, c2, q_M, p_t, facing=(0.0, u)), offset=1.0)
+            assert off == pytest.approx(F_theta(c1, c2, q_M, p_t), abs=1e-12)
+
+
+@pytest.mark.parametrize("m", [1, 3, 5])
 def test_grad_F_d_matches_automatic_differentiation(m):
     rng = np.random.default_rng(20 + m)
     psi = ca.SX.sym("psi", 4)

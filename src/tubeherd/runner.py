@@ -649,6 +649,12 @@ def _summary(
             "stale_stops": stats.stale_stops,
             "restarts": stats.restarts,
             "restarts_kept": stats.restarts_kept,
+            "explorations": stats.explorations,
+            "explorations_kept": stats.explorations_kept,
+            "exploration_calls": len(stats.exploration_iterations),
+            "exploration_iteration_limit": sum(
+                i >= sc.controller.max_iter for i in stats.exploration_iterations
+            ),
             "shielded": stats.shielded,
             "iteration_limit": sum(i >= sc.controller.max_iter for i in stats.iterations),
         },

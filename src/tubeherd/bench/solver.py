@@ -251,8 +251,9 @@ class Method:
 
 def _tubeherd_solve(problem: Any, p: RecordedProblem) -> dict:
     r = problem.solve(**p.solve_kwargs())
-    extra_its, extra_time = (r.other[2], r.other[3]) if r.other is not None else (0, 0.0)
-    out = {  # a restart's second solver call counts: both calls' iterations and time
+    extra_its = sum(o[2] for o in r.others)
+    extra_time = sum(o[3] for o in r.others)
+    out = {  # a restart's other solver calls count: all calls' iterations and time
         "success": r.success,
         "iterations": r.iterations + extra_its,
         "solve_time": r.solve_time + extra_time,

@@ -44,7 +44,7 @@ from __future__ import annotations
 
 import weakref
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -90,6 +90,9 @@ class SolverStats:
     ``plan_fallbacks``, a retry (``retries``; ``retries_ok`` of them usable) or, when
     the retry failed too, ``safe_stops``. ``restarts`` counts the solves followed by a
     second one from the pursuit guess, ``restarts_kept`` those whose second plan won;
+    ``explorations`` the solves of a standstill followed by one from every pursuit
+    guess (their calls' iterations in ``exploration_iterations``, apart from the
+    periods' solves above), ``explorations_kept`` those where one of these won;
     ``shielded`` the commands the shield changed (:mod:`tubeherd.control.shield`)."""
 
     n_solves: int = 0
@@ -102,10 +105,13 @@ class SolverStats:
     stale_stops: int = 0
     restarts: int = 0
     restarts_kept: int = 0
+    explorations: int = 0
+    explorations_kept: int = 0
     shielded: int = 0
     solve_times: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     statuses: list[str] = field(default_factory=list)
+    exploration_iterations: list[int] = field(default_factory=list)
 
     @property
     def fallbacks(self) -> int:
@@ -113,20 +119,7 @@ class SolverStats:
 
     def merge(self, other: SolverStats) -> SolverStats:
         return SolverStats(
-            self.n_solves + other.n_solves,
-            self.failures + other.failures,
-            self.suboptimal + other.suboptimal,
-            self.retries + other.retries,
-            self.retries_ok + other.retries_ok,
-            self.plan_fallbacks + other.plan_fallbacks,
-            self.safe_stops + other.safe_stops,
-            self.stale_stops + other.stale_stops,
-            self.restarts + other.restarts,
-            self.restarts_kept + other.restarts_kept,
-            self.shielded + other.shielded,
-            self.solve_times + other.solve_times,
-            self.iterations + other.iterations,
-            self.statuses + other.statuses,
+            **{f.name: getattr(self, f.name) + getattr(other, f.name) for f in fields(self)}
         )
 
 
@@ -339,6 +332,14 @@ class MPCController:
     outcome: str
     problem: Any
 
+    #: A standstill (:meth:`_still`): neither robot moved ``STILL_MOTION`` m in a time.
+    STILL_MOTION = 0.005
+    #: The poses kept for :meth:`_still`, s.
+    TRAIL_TIME = 5.0
+    #: Still this long, a solve explores (at most once in this time): it is solved again
+    #: from every pursuit guess (:meth:`ShootingProblem.solve_packed`), s.
+    EXPLORE_TIME = 2.0
+
     def __init__(self, scenario: Scenario, estimator_prior: np.ndarray) -> None:
         self.scenario = scenario
         c = scenario.controller
@@ -361,6 +362,8 @@ class MPCController:
         #: the observation this period's command came from: the labels' view, brought
         #: forward to the present (:meth:`_ahead`)
         self.seen: Observation | None = None
+        self._trail: list[tuple[float, np.ndarray]] = []  # (t, chi) over TRAIL_TIME
+        self._explored_at = -np.inf
 
     def summary(self) -> dict[str, Any]:
         """The stage's own figures for the run's summary (none by default)."""
@@ -373,6 +376,7 @@ class MPCController:
         self._plan, self._plan_index, self._prev, self._prev_points = None, 0, None, None
         self._hold = self._stops = 0
         self.last = None
+        self._trail, self._explored_at = [], -np.inf
 
     def regress(self, obs: Observation) -> tuple[str, str] | None:
         """No way back by default."""
@@ -413,6 +417,31 @@ class MPCController:
         age = {k: max(0.0, v - late) for k, v in obs.age.items() if k != "frame"}
         self.seen = replace(obs, t=self._now, robots=robots, age=age, **moved)
         return self.seen
+
+    def _track(self, obs: Observation) -> None:
+        """Keep the robots' positions of the last ``TRAIL_TIME`` s for :meth:`_still`."""
+        self._trail.append((obs.t, obs.chi.copy()))
+        while len(self._trail) > 1 and self._trail[1][0] <= obs.t - self.TRAIL_TIME + 1e-9:
+            self._trail.pop(0)
+
+    def _still(self, time: float) -> bool:
+        """Neither robot is ``STILL_MOTION`` from where it was ``time`` s ago (at most
+        ``TRAIL_TIME``; the poses :meth:`_track` saw)."""
+        if not self._trail:
+            return False
+        t1, chi1 = self._trail[-1]
+        then = [chi for t, chi in self._trail if t <= t1 - time + 1e-9]
+        return (
+            bool(then) and float(np.linalg.norm(chi1 - then[-1], axis=1).max()) < self.STILL_MOTION
+        )
+
+    def _explore(self, t: float) -> bool:
+        """Whether this solve explores: the robots still for ``EXPLORE_TIME``, and no
+        exploration within it."""
+        if t - self._explored_at < self.EXPLORE_TIME - 1e-9 or not self._still(self.EXPLORE_TIME):
+            return False
+        self._explored_at = t
+        return True
 
     def _stale(self, obs: Observation) -> bool:
         """Whether the robots' observed poses are older than ``controller.stale_limit``."""
@@ -512,10 +541,14 @@ class MPCController:
         return None, "stop"
 
     def _count(self, res: MPCResult) -> None:
-        if res.other is not None:  # a restart: two solver calls
-            ok, status, iterations, seconds = res.other
+        if res.explored:  # a standstill's search: counted apart from the periods' solves
+            self.stats.explorations += 1
+            self.stats.explorations_kept += res.restarted
+            self.stats.exploration_iterations.extend(o[2] for o in res.others)
+        elif res.others:  # a restart: two solver calls
             self.stats.restarts += 1
             self.stats.restarts_kept += res.restarted
+        for ok, status, iterations, seconds in () if res.explored else res.others:
             self.stats.n_solves += 1
             self.stats.solve_times.append(seconds)
             self.stats.iterations.append(iterations)

@@ -154,15 +154,22 @@ def r2(chi1: Any, chi2: Any) -> Any:
 # ------------------------------------------------------------------------ steer term
 
 
-def residual_steer(chi1: Any, chi2: Any, q_M: Any, p_t: Any, eps: float = 1e-12) -> Any:
+def residual_steer(
+    chi1: Any, chi2: Any, q_M: Any, p_t: Any, eps: float = 1e-12, facing: Any = None
+) -> Any:
     """Residual of the steer term F_theta = -cos(theta) (section III-A c, eq. 5): offset 1.
 
     r = (z_1 - z_2) / sqrt(2) with z_1, z_2 the unit vectors of r_1 = p_t - q_M and r_2
     of eq. (10), since ||z_1 - z_2||^2 = 2 - 2 z_1.z_2: ||r||^2 = 1 - cos(theta), which
     is F_theta + 1 (-1 with the object straight on the open side, +1 behind the tube).
-    ``eps`` guards the norms where a vector vanishes.
+    ``eps`` guards the norms where a vector vanishes. ``facing``, a pair (on, u): where
+    ``on`` is 1, r_1 is the fixed direction u (an approach's), which the system's
+    translation does not turn.
     """
     r_1 = _vec(p_t) - _vec(q_M)
+    if facing is not None:
+        on, u = facing
+        r_1 = (1 - on) * r_1 + on * _vec(u)
     r_2 = r2(chi1, chi2)
     return (r_1 / _norm(r_1, eps) - r_2 / _norm(r_2, eps)) / np.sqrt(2.0)
 
@@ -202,7 +209,12 @@ def _J_block(J: np.ndarray, j: int, i: int) -> np.ndarray:
 
 
 def grad_F_theta(
-    chi: np.ndarray, q_M: np.ndarray, p_t: np.ndarray, J: np.ndarray, m: int
+    chi: np.ndarray,
+    q_M: np.ndarray,
+    p_t: np.ndarray,
+    J: np.ndarray,
+    m: int,
+    facing: np.ndarray | None = None,
 ) -> np.ndarray:
     """Gradient of F_theta with respect to chi_1 and chi_2, eq. (12).
 
@@ -227,6 +239,8 @@ def grad_F_theta(
         Jacobian of eq. (2).
     m : int
         Number of markers (odd).
+    facing : (2,), optional
+        A fixed r_1 (:func:`residual_steer`'s ``facing``): the first term is then 0.
 
     Returns
     -------
@@ -235,7 +249,10 @@ def grad_F_theta(
     """
     chi = np.asarray(chi, dtype=float).reshape(2, 2)
     J = np.asarray(J, dtype=float).reshape(2 * m, 4)
-    r_1 = np.asarray(p_t, dtype=float) - np.asarray(q_M, dtype=float)
+    if facing is None:
+        r_1 = np.asarray(p_t, dtype=float) - np.asarray(q_M, dtype=float)
+    else:
+        r_1, J = np.asarray(facing, dtype=float).reshape(2), np.zeros_like(J)
     r_2 = R_r @ (chi[0] - chi[1])
     n1, n2 = np.linalg.norm(r_1), np.linalg.norm(r_2)
     z1, z2 = r_1 / n1, r_2 / n2

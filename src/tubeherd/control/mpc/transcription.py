@@ -122,11 +122,14 @@ class MPCResult:
     variables : (N, n_z) or None
         The avoidance method's decision variables of each stage (the separating
         hyperplanes of :class:`~tubeherd.avoidance.separating.Separating`), if it has any.
-    other : tuple or None
-        The other solver call of a restart (:meth:`ShootingProblem.solve_packed`):
-        ``(success, status, iterations, solve_time)``; the fields above are the kept one's.
+    others : tuple
+        The other solver calls of a restart (:meth:`ShootingProblem.solve_packed`), in
+        call order: ``(success, status, iterations, solve_time)`` each; the fields above
+        are the kept one's.
     restarted : bool
-        True when the kept plan is the restart's (from the pursuit guess).
+        True when the kept plan is a restart's (from a pursuit guess).
+    explored : bool
+        True when the restart solved from every pursuit guess (a standstill's search).
     """
 
     inputs: np.ndarray
@@ -143,8 +146,9 @@ class MPCResult:
     constraint_violation: float
     functions_time: float | None = None
     variables: np.ndarray | None = None
-    other: tuple[bool, str, int, float] | None = None
+    others: tuple[tuple[bool, str, int, float], ...] = ()
     restarted: bool = False
+    explored: bool = False
 
 
 #: cos of the heading error beyond which the pursuit guess turns in place.
@@ -674,6 +678,7 @@ class ShootingProblem:
         finish: Callable[[np.ndarray], dict[str, Any]] | None = None,
         z0: np.ndarray | None = None,
         pursuit: np.ndarray | None = None,
+        explore: bool = False,
     ) -> MPCResult:
         """Solve from the warm start with the parameter vector ``pvec``; never raises on a
         solver failure (``success`` is then False). ``finish(states)`` gives the
@@ -682,13 +687,16 @@ class ShootingProblem:
         With ``pursuit`` (the offset of :meth:`pursuit`), a local minimum is not taken
         for the answer when a plan that turns toward the goal (or 45 or 90 degrees to
         either side of it) and drives costs less: the problem is solved again from the
-        cheapest such plan and the better converged one kept.
+        cheapest such plan and the better converged one kept. With ``explore`` too (the
+        robots stand still away from their goal), it is solved again from every such
+        plan, whatever its cost: a plan that costs more before the solver has turned it
+        round an obstacle may converge below the standstill.
         """
         lbx = self._lbx if lbx is None else lbx
         ubx = self._ubx if ubx is None else ubx
         w0 = self.guess(x_init, warm, shift, z0)
         out = self.backend.solve(pvec, w0, lbx, ubx, warm is not None)
-        restarted, other = False, None
+        restarted, others = False, []
         if pursuit is not None:
             zs = np.tile(np.zeros(self.n_z) if z0 is None else np.asarray(z0, float), (self.N, 1))
             guesses = []
@@ -696,13 +704,15 @@ class ShootingProblem:
                 inputs = np.hstack([self.pursuit(x_init, rotation(a) @ pursuit), zs])
                 w = self.interleave(self.rollout(x_init, inputs, pvec), inputs)
                 guesses.append((self.objective_of(w, pvec), w))
-            f_p, w_p = min(guesses, key=lambda g: g[0])
+            guesses.sort(key=lambda g: g[0])
             f_0 = out.objective if out.success and np.isfinite(out.objective) else np.inf
-            if f_p < f_0 - max(1e-3, 0.05 * abs(f_0)):
+            if not explore:
+                guesses = [g for g in guesses[:1] if g[0] < f_0 - max(1e-3, 0.05 * abs(f_0))]
+            for _, w_p in guesses:
                 again = self.backend.solve(pvec, w_p, lbx, ubx, True)
                 if again.success and (not out.success or again.objective < out.objective):
                     out, again, restarted = again, out, True
-                other = (again.success, again.status, again.iterations, again.solve_time)
+                others.append((again.success, again.status, again.iterations, again.solve_time))
         states, inputs = self.split(out.w)
         return MPCResult(
             inputs=inputs[:, :N_COMMANDS].copy(),
@@ -717,8 +727,9 @@ class ShootingProblem:
             objective=out.objective,
             constraint_violation=self._violation(out.w, pvec, lbx, ubx),
             functions_time=out.functions_time,
-            other=other,
+            others=tuple(others),
             restarted=restarted,
+            explored=explore and pursuit is not None,
             **({"markers": None, "p_t": None} | (finish(states) if finish else {})),
         )
 

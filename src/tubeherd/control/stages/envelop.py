@@ -149,6 +149,7 @@ class EnvelopingProblem(ShootingProblem):
         a = {name: self.param(name, 1)[0] for name in ("alpha_u", "alpha_d", "alpha_theta")}
         a.update({name: self.param(name, 1)[0] for name in ("alpha_t", "alpha_o", "alpha_w")})
         steer_active = self.param("steer_active", 1)[0]
+        self._facing = (self.param("facing_on", 1)[0], self.param("facing", 2))
         self.avoidance.declare(self.param)
         self.build(
             J,
@@ -181,7 +182,7 @@ class EnvelopingProblem(ShootingProblem):
             Term(
                 "F_theta",
                 w["F_theta"],
-                terms.residual_steer(chi1, chi2, q[2 * M : 2 * M + 2], p_t),
+                terms.residual_steer(chi1, chi2, q[2 * M : 2 * M + 2], p_t, facing=self._facing),
                 offset=1.0,
             ),
             Term(
@@ -230,6 +231,8 @@ class EnvelopingProblem(ShootingProblem):
         warm: MPCResult | None = None,
         shift: int | None = None,
         target: np.ndarray | None = None,
+        explore: bool = False,
+        facing: np.ndarray | None = None,
     ) -> MPCResult:
         """Solve problem (7) from the measured state.
 
@@ -263,6 +266,12 @@ class EnvelopingProblem(ShootingProblem):
         target : (2,), optional
             The point the distance term (9) draws p_v to (default p_t, the paper's): a
             carrot of a route, or an approach point.
+        explore : bool
+            Solve again from every pursuit guess (the robots stand still away from
+            their goal; :meth:`ShootingProblem.solve_packed`).
+        facing : (2,), optional
+            The direction the steer term turns the open side to (an approach's u),
+            instead of the way from q_M to p_t of (5), the paper's (the default).
 
         Returns
         -------
@@ -286,6 +295,8 @@ class EnvelopingProblem(ShootingProblem):
             "r_t": float(r_t),
             "alpha_theta": float(alpha_theta),
             "steer_active": 1.0 if steer_active else 0.0,
+            "facing_on": 0.0 if facing is None else 1.0,
+            "facing": np.zeros(2) if facing is None else np.asarray(facing, float).reshape(2),
             **self.weight_values(self.settings, self.weight_names, weights),
             **self.avoidance.values(obstacles),
         }
@@ -299,6 +310,7 @@ class EnvelopingProblem(ShootingProblem):
             pursuit=values["target"] - virtual_center(x_init[:6].reshape(2, 3)[:, :2], q)
             if self.controller.restart
             else None,
+            explore=explore,
         )
 
 
@@ -337,8 +349,9 @@ class EnvelopingController(MPCController):
     (route length to A + turn_cost x the turn of the open side to u + transport_cost x
     the angle between u and the way to the receptacle) is the least; (9) then draws p_v
     along a route to A (its carrot, in sight of p_v), the object kept approach_margin
-    further off by (15) and the steer term on, so that the system arrives with its open
-    side facing the object. When this search finds none (mostly where no direction has
+    further off by (15) and the steer term on, turning the open side to u (not to p_t,
+    whose way from q_M turns as the system moves round an obstacle), so that the system
+    arrives with its open side facing the object. When this search finds none (mostly where no direction has
     room for the robots beside the object: a corner, a pocket between obstacles and
     walls) and no draw starts, the direction of least cost whose A the system reaches, on a route for the system's whole extent where
     there is one (the room beside the object is then the enveloping's to find).
@@ -356,8 +369,8 @@ class EnvelopingController(MPCController):
     DRAWS = 2
     #: Nudges out of a standstill per approach direction, at most.
     NUDGES = 2
-    #: A standstill: neither robot moved ``STILL_MOTION`` m in the last ``STILL_TIME`` s.
-    STILL_TIME, STILL_MOTION = 5.0, 0.005
+    #: A standstill before a nudge: neither robot moved ``STILL_MOTION`` m in this time, s.
+    STILL_TIME = 5.0
 
     name = Stage.ENVELOP
     outcome = "enveloped"
@@ -403,7 +416,7 @@ class EnvelopingController(MPCController):
         self._mouth = False  # dead-locked with the object in the loop's mouth
         self._nudger: Nudger | None = None
         self._nudged = 0  # nudges at the approach direction self._u
-        self._trail: list[tuple[float, np.ndarray]] = []  # (t, chi) over STILL_TIME
+        self._trail = []
 
     def reset(self) -> None:
         super().reset()
@@ -615,18 +628,6 @@ class EnvelopingController(MPCController):
 
     # -------------------------------------------------------------- the nudge
 
-    def _still(self) -> bool:
-        """Neither robot moved ``STILL_MOTION`` in the last ``STILL_TIME`` s (the
-        poses :meth:`step` saw)."""
-        if not self._trail:
-            return False
-        t0, chi0 = self._trail[0]
-        t1, chi1 = self._trail[-1]
-        return (
-            t1 - t0 >= self.STILL_TIME - 1e-9
-            and float(np.linalg.norm(chi1 - chi0, axis=1).max()) < self.STILL_MOTION
-        )
-
     def _start_nudge(self, obs: Observation, goal: np.ndarray) -> bool:
         """Plan a nudge toward ``goal`` (:func:`plan_nudge`, the object's hull one of
         the pieces kept clear) and start it; False when none has room."""
@@ -773,7 +774,7 @@ class EnvelopingController(MPCController):
                         return p_t, s.object_margin, "dead-lock at the approach point: envelop"
                     carrot = self._carrot(p_v)
                     if (
-                        self._still()
+                        self._still(self.STILL_TIME)
                         and self._nudged < self.NUDGES
                         and self._start_nudge(obs, carrot)
                     ):
@@ -840,9 +841,7 @@ class EnvelopingController(MPCController):
                 n_obstacles=0,
                 phase=self.phase,
             )
-        self._trail.append((obs.t, chi.copy()))
-        while len(self._trail) > 1 and self._trail[1][0] <= obs.t - self.STILL_TIME + 1e-9:
-            self._trail.pop(0)
+        self._track(obs)
         drawn = self._draw_step(obs, p_t=p_t, r_t=r_t, distance=distance, theta=theta)
         if drawn is not None:
             return drawn
@@ -852,6 +851,8 @@ class EnvelopingController(MPCController):
         target, margin, note = self._target(obs, p_v, p_t, r_t, theta)
         note = "; ".join(x for x in (relabelled, note) if x)
         steer = distance < s.d_a or (self.phase == "approach" and self.guidance.enabled)
+        # the approach turns the open side to its direction u, wherever the route goes
+        facing = self._u if self.phase == "approach" else None
         res, fallback = None, ""
         a_theta = self.last.alpha_theta if self.last else 0.0
         n_obs = self.last.n_obstacles if self.last else 0
@@ -862,13 +863,14 @@ class EnvelopingController(MPCController):
             if steer:
                 M = (m - 1) // 2
                 g_d = terms.grad_F_d(chi, q, target, s.K_d, J, m)
-                g_t = terms.grad_F_theta(chi, q[M], p_t, J, m)
+                g_t = terms.grad_F_theta(chi, q[M], p_t, J, m, facing)
                 a_theta = terms.alpha_theta(s.alpha_d, g_d, g_t)
             points = np.vstack([chi[0], q, chi[1]])
             obstacles = self.problem.avoidance.feedback(points, obs.obstacles)
             n_obs = len(obstacles)
 
             walls = {} if self.phase == "approach" else {"alpha_w": 0.0}
+            explore = self._explore(obs.t)
 
             def solve(weights: dict[str, float] | None) -> MPCResult:
                 return self.problem.solve(
@@ -884,6 +886,8 @@ class EnvelopingController(MPCController):
                     warm=self._plan,
                     shift=self._plan_index,
                     target=target,
+                    explore=explore and weights is None,
+                    facing=facing,
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)

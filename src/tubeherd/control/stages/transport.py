@@ -178,6 +178,7 @@ class TransportProblem(ShootingProblem):
         warm: MPCResult | None = None,
         shift: int | None = None,
         r_hi: float | None = None,
+        explore: bool = False,
     ) -> MPCResult:
         """Solve problem (22) from the measured state.
 
@@ -202,6 +203,9 @@ class TransportProblem(ShootingProblem):
         r_hi : float, optional
             The upper end of F_r at the horizon's last stage (default d_max of (22d);
             see :meth:`ShootingProblem.distance_term`): the loop distance.
+        explore : bool
+            Solve again from every pursuit guess (the robots stand still away from
+            the receptacle; :meth:`ShootingProblem.solve_packed`).
 
         Returns
         -------
@@ -243,6 +247,7 @@ class TransportProblem(ShootingProblem):
             finish=lambda states: {"p_t": states[:, rest : rest + 2]},
             z0=self.avoidance.initial(obstacles) if self.n_z else None,
             pursuit=values["T_z"] - p_t if self.controller.restart else None,
+            explore=explore,
         )
 
 
@@ -484,6 +489,7 @@ class TransportController(MPCController):
         }
         if stale:
             return self._stale_stop(**fields, n_obstacles=0)
+        self._track(obs)
         target, note = self._target(obs, p_t)
         res, fallback = None, ""
         n_obs = self.last.n_obstacles if self.last else 0
@@ -499,6 +505,7 @@ class TransportController(MPCController):
 
             near_goal = np.linalg.norm(p_t - T_z) < self.guidance.goal_radius
             walls_off = {"alpha_w": 0.0} if near_goal or not self.guidance.enabled else {}
+            explore = self._explore(obs.t)
 
             def solve(weights: dict[str, float] | None) -> MPCResult:
                 return self.problem.solve(
@@ -512,6 +519,7 @@ class TransportController(MPCController):
                     warm=self._plan,
                     shift=self._plan_index,
                     r_hi=self.loop_distance(r_t) if self.guidance.enabled else None,
+                    explore=explore and weights is None,
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)
