@@ -472,6 +472,12 @@ class TransportSettings(_Model):
         "the tube and the object's far half keep d_min from the obstacles too; false: the "
         "paper's triangle {chi_1, p_t, chi_2}",
     )
+    tube_points: bool = Field(
+        True,
+        description="conv_t of (24) also holds the tube's markers, carried rigidly in the "
+        "robots' frame (midpoint, chi_1 - chi_2) as they were observed at the solve, so "
+        "that the loop's sides keep d_min from the obstacles too; false: without them",
+    )
     escape_patience: Annotated[int, Field(ge=1)] = Field(
         3,
         description="control periods in a row with the object outside the tube's loop "

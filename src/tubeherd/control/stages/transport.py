@@ -82,6 +82,7 @@ class TransportProblem(ShootingProblem):
         dt: float = 0.15,
         solver_options: dict[str, Any] | None = None,
         jit: bool | None = None,
+        markers: int = 0,
     ) -> None:
         super().__init__(
             controller,
@@ -99,7 +100,7 @@ class TransportProblem(ShootingProblem):
         self.avoidance = make_avoidance(
             controller.avoidance,
             slots=slots,
-            n_points=4 if s.bight else 3,
+            n_points=(4 if s.bight else 3) + markers,
             d_min=s.safe_margin,
             obstacle_range=controller.obstacle_range,
         )
@@ -108,6 +109,8 @@ class TransportProblem(ShootingProblem):
         J_t = ca.reshape(self.param("J_t", 8), 2, 4)
         self._T_z = self.param("T_z", 2)
         self._r_t = self.param("r_t", 1)[0]
+        self.markers = markers
+        self._tube = self.param("tube", 2 * markers) if markers else None
         a = {name: self.param(name, 1)[0] for name in self.weight_names}
         self.avoidance.declare(self.param)
         self.build(
@@ -131,13 +134,17 @@ class TransportProblem(ShootingProblem):
             Term("F_w", w["F_w"], self._wall_residuals(p_t)),
         ]
 
-    def hull(self, chi1, chi2, p_t, r_t=None) -> list:  # noqa: ANN001 - SX or arrays
+    def hull(self, chi1, chi2, p_t, r_t=None, tube=None) -> list:  # noqa: ANN001 - SX or arrays
         """The points whose hull conv_t is kept d_min from the obstacles by (24): the
         paper's {chi_1, p_t, chi_2} and, with ``controller.transport.bight``, the tube's
-        bight (:func:`tube_bight`)."""
+        bight (:func:`tube_bight`); with ``markers``, the markers carried in the robots'
+        frame (:func:`tube_points`; ``tube`` their coordinates, the parameter's by
+        default)."""
         points = [chi1, p_t, chi2]
         if self.settings.bight:
             points.append(tube_bight(chi1, chi2, p_t, self._r_t if r_t is None else r_t))
+        if self.markers:
+            points += tube_points(chi1, chi2, self._tube if tube is None else tube)
         return points
 
     def _wall_residuals(self, p_t: ca.SX, r_t: ca.SX | None = None) -> ca.SX:
@@ -179,6 +186,7 @@ class TransportProblem(ShootingProblem):
         shift: int | None = None,
         r_hi: float | None = None,
         explore: bool = False,
+        tube: np.ndarray | None = None,
     ) -> MPCResult:
         """Solve problem (22) from the measured state.
 
@@ -229,6 +237,8 @@ class TransportProblem(ShootingProblem):
         }
         if r_hi is not None:
             values["r_hi"] = float(r_hi)
+        if self.markers:
+            values["tube"] = np.asarray(tube, dtype=float).reshape(2 * self.markers)
         lbx, ubx = self._lbx.copy(), self._ubx.copy()
         stride = self.nx + self.n_u
         r_t = float(r_t)
@@ -294,6 +304,7 @@ class TransportController(MPCController):
             n_obstacles,
             solver,
             dt=scenario.simulation.control_period,
+            markers=scenario.tube.markers if scenario.controller.transport.tube_points else 0,
         )
         self._outside = 0
         g = self.guidance = scenario.controller.guidance
@@ -495,7 +506,8 @@ class TransportController(MPCController):
         n_obs = self.last.n_obstacles if self.last else 0
         solved = self._due() or bool(note)
         if solved:
-            points = np.vstack(self.problem.hull(obs.chi[0], obs.chi[1], p_t, r_t))
+            tube = tube_frame(obs.chi[0], obs.chi[1], fill_markers(obs.markers, obs.chi, None))
+            points = np.vstack(self.problem.hull(obs.chi[0], obs.chi[1], p_t, r_t, tube))
             obstacles = self.problem.avoidance.feedback(points, obs.obstacles)
             delta = self._relaxation(obs, p_t)
             if delta > 0:
@@ -520,6 +532,7 @@ class TransportController(MPCController):
                     shift=self._plan_index,
                     r_hi=self.loop_distance(r_t) if self.guidance.enabled else None,
                     explore=explore and weights is None,
+                    tube=tube,
                 )
 
             res, fallback = self._solve_with_fallbacks(solve)
@@ -537,3 +550,35 @@ def tube_bight(chi1, chi2, p_t, r_t):  # noqa: ANN001 - CasADi SX or NumPy array
     the loop) the 1e-6 under the square root keeps the point finite, at p_t."""
     d = p_t - 0.5 * (chi1 + chi2)
     return p_t + (r_t + BIGHT_GAP) * d / (d[0] ** 2 + d[1] ** 2 + 1e-6) ** 0.5
+
+
+def _chord_frame(chi1, chi2):  # noqa: ANN001, ANN202 - CasADi SX or NumPy arrays
+    """The robots' midpoint, the unit e along chi_1 - chi_2 and n = R_r e (10)."""
+    d = chi1 - chi2
+    e = d / (d[0] ** 2 + d[1] ** 2 + 1e-12) ** 0.5
+    return 0.5 * (chi1 + chi2), e, [-e[1], e[0]]
+
+
+def tube_frame(chi1: np.ndarray, chi2: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The markers' coordinates (along e, along n) in the robots' frame (:func:`_chord_frame`),
+    stacked (2m,)."""
+    mid, e, n = _chord_frame(np.asarray(chi1, float), np.asarray(chi2, float))
+    d = np.asarray(q, float).reshape(-1, 2) - mid
+    return np.column_stack([d @ e, d @ np.asarray(n)]).reshape(-1)
+
+
+def tube_points(chi1, chi2, tube):  # noqa: ANN001, ANN201 - CasADi SX or NumPy arrays
+    """The markers carried rigidly in the robots' frame: mid + a_j e + b_j n for the
+    coordinates (a_j, b_j) of :func:`tube_frame`. The loop's sides bulge 3.5-5.6 cm
+    outside {chi_1, p_t, chi_2, b}, and a tube touched an obstacle that the hull kept
+    5-8 cm from."""
+    mid, e, n = _chord_frame(chi1, chi2)
+    out = []
+    for j in range(int(tube.shape[0]) // 2):
+        a, b = tube[2 * j], tube[2 * j + 1]
+        out.append(mid + a * e + b * _stack(n, chi1))
+    return out
+
+
+def _stack(n, like):  # noqa: ANN001, ANN202
+    return ca.vertcat(*n) if isinstance(like, (ca.SX, ca.MX)) else np.array(n)
