@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from tubeherd.bench.problems import warm_result
 from tubeherd.control import EnvelopingProblem, MPCResult
 from tubeherd.control.mpc import terms
 from tubeherd.control.mpc.controller import MPCController, tightened
@@ -27,20 +28,7 @@ def stalled():
         tightened(c), Robots(initial=tuple(map(tuple, robots))), Rect(*DATA["arena"]), 3
     )
     states, inputs = np.array(DATA["warm_states"]), np.array(DATA["warm_inputs"])
-    warm = MPCResult(
-        inputs=inputs,
-        robots=states[:, :6].reshape(-1, 2, 3),
-        markers=states[:, 6:].reshape(-1, 3, 2),
-        p_t=None,
-        states=states,
-        costs={},
-        success=True,
-        status="",
-        iterations=0,
-        solve_time=0.0,
-        objective=0.0,
-        constraint_violation=0.0,
-    )
+    warm = warm_result(states, inputs)
     args = (
         robots,
         np.array(DATA["markers"]),

@@ -201,34 +201,24 @@ def _configs(rng, m, n):
         yield chi, q, p_t, J
 
 
+@pytest.mark.parametrize("facing", [False, True])
 @pytest.mark.parametrize("m", [1, 3, 5])
-def test_grad_F_theta_matches_automatic_differentiation(m):
-    rng = np.random.default_rng(10 + m)
+def test_grad_F_theta_matches_automatic_differentiation(m, facing):
+    """(12) against CasADi's; with r_1 a fixed direction u (an approach's), q_M and
+    p_t drop out."""
+    rng = np.random.default_rng(10 + m + 20 * facing)
     M = (m - 1) // 2
     psi = ca.SX.sym("psi", 4)
     for chi, q, p_t, J in _configs(rng, m, 5):
+        u = rng.normal(size=2) if facing else None
+        u = None if u is None else u / np.linalg.norm(u)
         psi0 = chi.reshape(4)
         q_M = q[M] + ca.mtimes(ca.DM(J[2 * M : 2 * M + 2, :]), psi - psi0)  # eq. (2)
-        F = ca.sumsqr(terms.residual_steer(psi[0:2], psi[2:4], q_M, p_t, eps=0.0)) - 1
+        f = None if u is None else (1.0, u)
+        F = ca.sumsqr(terms.residual_steer(psi[0:2], psi[2:4], q_M, p_t, eps=0.0, facing=f)) - 1
         jac = np.asarray(ca.Function("j", [psi], [ca.jacobian(F, psi)])(psi0)).reshape(2, 2)
-        np.testing.assert_allclose(terms.grad_F_theta(chi, q[M], p_t, J, m), jac, atol=1e-9)
-
-
-@pytest.mark.parametrize("m", [1, 3, 5])
-def test_grad_F_theta_with_a_fixed_facing_matches_automatic_differentiation(m):
-    """With r_1 the approach's fixed direction u, q_M and p_t drop out of (12)."""
-    rng = np.random.default_rng(30 + m)
-    M = (m - 1) // 2
-    psi = ca.SX.sym("psi", 4)
-    for chi, q, p_t, J in _configs(rng, m, 5):
-        u = rng.normal(size=2)
-        u /= np.linalg.norm(u)
-        psi0 = chi.reshape(4)
-        q_M = q[M] + ca.mtimes(ca.DM(J[2 * M : 2 * M + 2, :]), psi - psi0)
-        r = terms.residual_steer(psi[0:2], psi[2:4], q_M, p_t, eps=0.0, facing=(1.0, u))
-        jac = ca.Function("j", [psi], [ca.jacobian(ca.sumsqr(r) - 1, psi)])(psi0)
         got = terms.grad_F_theta(chi, q[M], p_t, J, m, facing=u)
-        np.testing.assert_allclose(got, np.asarray(jac).reshape(2, 2), atol=1e-9)
+        np.testing.assert_allclose(got, jac, atol=1e-9)
 
 
 def test_a_fixed_facing_is_minus_cos_of_the_open_side_to_u_and_blind_to_translation():
