@@ -564,7 +564,15 @@ class GuidanceSettings(_Model):
         "(0: never), m",
     )
     draw_distance: PositiveFloat = Field(0.2, description="how far the object is drawn, m")
-    draw_speed: PositiveFloat = Field(0.04, description="the robots' speed while drawing, m/s")
+    draw_speed: PositiveFloat = Field(
+        0.04, description="the robots' speed while drawing, and the pusher's while pushing, m/s"
+    )
+    push_after: Annotated[int, Field(ge=0, le=1000)] = Field(
+        3,
+        description="after this many dead-locks of the enveloping in one entry into the "
+        "stage, an object in a pocket between a wall and an obstacle is pushed along the "
+        "wall out of it (0: never), count",
+    )
 
 
 class EstimatorSettings(_Model):

@@ -39,6 +39,7 @@ __all__ = [
     "drive_to",
     "plan_draw",
     "scenario_draw",
+    "segment",
 ]
 
 _ROOM = 0.01  # the robots' rims keep this from walls and obstacles, m
@@ -99,8 +100,9 @@ def _clear(points: np.ndarray, arena: Rect, obstacles: Sequence[np.ndarray], roo
     return bool(np.all(clearance(points, arena, obstacles) >= room))
 
 
-def _path(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    n = max(2, int(np.ceil(np.linalg.norm(b - a) / _STEP)) + 1)
+def segment(a: np.ndarray, b: np.ndarray, step: float = _STEP) -> np.ndarray:
+    """Points along the straight way a-b, at most ``step`` apart, both ends included."""
+    n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
     return a + np.linspace(0.0, 1.0, n)[:, None] * (b - a)
 
 
@@ -148,8 +150,8 @@ def plan_draw(
         low = p_t - h * d + (side * lateral)[:, None] * n
         grip = p_t - h * d + (side * 0.5 * d_min)[:, None] * n
         beside = p_t + (side * lateral)[:, None] * n
-        paths = [_path(beside[i], low[i]) for i in range(2)] + [
-            _path(low[i], grip[i]) for i in range(2)
+        paths = [segment(beside[i], low[i]) for i in range(2)] + [
+            segment(low[i], grip[i]) for i in range(2)
         ]
         if all(_clear(q, arena, obstacles, room) for q in paths):
             break
@@ -165,8 +167,8 @@ def plan_draw(
         bight = arc_tube_markers(grip[0], grip[1], tube_length, 24, side=-1)
     for L in np.arange(length, 0.5 * length - 1e-9, -0.02):
         end = grip + L * d
-        robots = [_path(grip[i], end[i]) for i in range(2)]
-        carried = _path(p_t, p_t + L * d)
+        robots = [segment(grip[i], end[i]) for i in range(2)]
+        carried = segment(p_t, p_t + L * d)
         k = np.arange(0.0, L + 0.5 * slack + 1e-9, 0.01)[:, None, None]
         a = np.linspace(-half, half, 7)[None, :, None]
         band = grip.mean(axis=0) + (k * d + a * n).reshape(-1, 2)

@@ -36,6 +36,7 @@ from tubeherd.control.mpc.transcription import (
 )
 from tubeherd.control.stages.draw import Drawer, DrawPlan, scenario_draw
 from tubeherd.control.stages.nudge import Nudger, plan_nudge
+from tubeherd.control.stages.push import Pusher, plan_push
 from tubeherd.core import Command, Observation, Rect, Stage
 from tubeherd.model.estimation import marker_prior
 from tubeherd.model.geometry import points_in_polygon
@@ -362,11 +363,16 @@ class EnvelopingController(MPCController):
     An object that no approach has room for, within ``draw_reach`` of a wall or an
     obstacle, is first drawn off it (:mod:`tubeherd.control.stages.draw`): an approach
     from the side away from the wall, the paper's MPC until the robots are level with
-    p_t, then the manoeuvre (phase ``draw``), then a new approach.
+    p_t, then the manoeuvre (phase ``draw``), then a new approach. An object in a pocket
+    between a wall and an obstacle, on which the enveloping dead-locked
+    ``guidance.push_after`` times, is pushed along the wall out of it
+    (:mod:`tubeherd.control.stages.push`, phase ``push``), then a new approach.
     """
 
     #: Draws tried per entry into the stage, at most.
     DRAWS = 2
+    #: Pushes along a wall per entry into the stage, at most.
+    PUSHES = 2
     #: Nudges out of a standstill per approach direction, at most.
     NUDGES = 2
     #: A standstill before a nudge: neither robot moved ``STILL_MOTION`` m in this time, s.
@@ -398,6 +404,7 @@ class EnvelopingController(MPCController):
         self.deadlocks: list[dict[str, Any]] = []
         self.draws: list[dict[str, Any]] = []
         self.nudges: list[dict[str, Any]] = []
+        self.pushes: list[dict[str, Any]] = []
         self._reset_phase()
 
     def _reset_phase(self) -> None:
@@ -416,6 +423,9 @@ class EnvelopingController(MPCController):
         self._mouth = False  # dead-locked with the object in the loop's mouth
         self._nudger: Nudger | None = None
         self._nudged = 0  # nudges at the approach direction self._u
+        self._pusher: Pusher | None = None
+        self._pushed = 0  # pushes in this entry into the stage
+        self._stuck = 0  # dead-locks of the enveloping in it
         self._trail = []
 
     def reset(self) -> None:
@@ -440,12 +450,12 @@ class EnvelopingController(MPCController):
         within its threshold: the robots, blocked at the object's sides by walls or
         obstacles (an object in a corner), hold it in the loop's mouth, and the
         transport draws it out.
-        Not while a draw is pending or running; and an enveloping complete with the
+        Not while a draw is pending or running, or a push runs; and an enveloping complete with the
         open side facing a wall within ``draw_reach`` starts a draw instead (the
         transport could only drag the object along the wall)."""
         obs = self.labels.view(obs)
         distance, theta = self._errors = self.errors(obs)
-        if self._draw_d is not None or self._drawer is not None:
+        if self._draw_d is not None or self._drawer is not None or self._pusher is not None:
             return None
         s = self.settings
         self._poses.append((obs.t, obs.chi.copy()))
@@ -481,6 +491,7 @@ class EnvelopingController(MPCController):
             "deadlocks": list(self.deadlocks),
             "draws": list(self.draws),
             "nudges": list(self.nudges),
+            "pushes": list(self.pushes),
         }
 
     def _retry_weights(self) -> dict[str, float]:
@@ -661,6 +672,59 @@ class EnvelopingController(MPCController):
         fields.update(alpha_theta=0.0, steer_active=False, n_obstacles=0)
         return self._scripted(u, phase="nudge", note=note, **fields)
 
+    def _start_push(self, obs: Observation) -> bool:
+        """Plan a push along the wall (:func:`plan_push`) after ``guidance.push_after``
+        dead-locks of the enveloping, at most ``PUSHES`` per entry, and start it; False
+        when none is due or none has room."""
+        g = self.guidance
+        if g.push_after <= 0 or self._stuck < g.push_after or self._pushed >= self.PUSHES:
+            return False
+        r = self.scenario.robots
+        plan = plan_push(obs.object_outline, obs.chi, obs.arena, obs.obstacles, r.radius)
+        if plan is None:
+            return False
+        self._pushed += 1
+        self._pusher = Pusher(
+            plan,
+            obs.t,
+            g.draw_speed,
+            0.5 * r.v_max,
+            r.w_max,
+            self.scenario.tube.length,
+            obs.obstacles,
+            r.radius,
+        )
+        self.phase = "push"
+        robot = (2, 1) if self.labels.swapped else (1, 2)  # the robots' own names
+        self.pushes.append(
+            {
+                "t": obs.t,
+                "robot": robot[plan.pusher],
+                "t_way": [round(float(x), 3) for x in plan.t],
+                "length": round(plan.length, 3),
+            }
+        )
+        return True
+
+    def _push_step(self, obs: Observation, **fields: Any) -> Command | None:
+        """The push's command while one runs, else None; when it ends, a new approach."""
+        if self._pusher is None:
+            return None
+        note = ""
+        u = self._pusher.command(obs.t, obs.robots, fields["p_t"])
+        if self._pusher.done:
+            failed = self._pusher.failed
+            self.pushes[-1].update(t_end=obs.t, failed=failed)
+            note = f"the push stopped at its {failed}" if failed else "pushed along the wall"
+            note += ": a new approach"
+            self._pusher = None
+            self.phase, self._approach, self._u, self._bad = "approach", None, None, []
+            self._planned_at = -np.inf
+            self.progress.reset()
+            self._stuck = 0
+        fields.update(alpha_theta=0.0, steer_active=False, n_obstacles=0)
+        return self._scripted(u, phase="push", note=note, **fields)
+
     def _draw_step(self, obs: Observation, **fields: Any) -> Command | None:
         """The draw's command while one runs, else None. A pending draw (its approach
         done, the paper's MPC enveloping toward the wall) starts when the robots are
@@ -796,6 +860,9 @@ class EnvelopingController(MPCController):
             if theta <= s.done_theta and loop_depth(obs) >= -MOUTH_DEPTH:
                 self._mouth = True
                 return p_t, s.object_margin, "dead-lock with the object in the loop's mouth"
+            self._stuck += 1
+            if self._start_push(obs):
+                return p_t, s.object_margin, "dead-lock in a pocket: push the object along the wall"
             if self._u is not None:
                 self._bad.append(self._u)
             self.phase, self._approach = "approach", None
@@ -848,6 +915,9 @@ class EnvelopingController(MPCController):
         nudged = self._nudge_step(obs, p_t=p_t, r_t=r_t, distance=distance, theta=theta)
         if nudged is not None:
             return nudged
+        pushed = self._push_step(obs, p_t=p_t, r_t=r_t, distance=distance, theta=theta)
+        if pushed is not None:
+            return pushed
         target, margin, note = self._target(obs, p_v, p_t, r_t, theta)
         note = "; ".join(x for x in (relabelled, note) if x)
         steer = distance < s.d_a or (self.phase == "approach" and self.guidance.enabled)
