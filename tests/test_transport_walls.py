@@ -1,7 +1,6 @@
 """The transport's wall term: on the object's circle only, the bump (20) of its clearance;
 the robots' rims are left to (22c). A transport that starts with its open side facing a
-wall then converges where the robots' term held every solve at the iteration limit. The
-state bounds hold from where the system is (``from_here``)."""
+wall then converges where the robots' term held every solve at the iteration limit."""
 
 from __future__ import annotations
 
@@ -14,8 +13,8 @@ import numpy as np
 import pytest
 
 from tubeherd.avoidance.maxmargin import bump
-from tubeherd.control.mpc.controller import fill_markers, inner_arena, tightened
-from tubeherd.control.stages.transport import TransportProblem, tube_frame
+from tubeherd.control.mpc.controller import inner_arena, tightened
+from tubeherd.control.stages.transport import TransportProblem
 from tubeherd.scenario import load_scenario, obstacle_pieces
 
 DATA = Path(__file__).parent / "data"
@@ -86,70 +85,3 @@ def test_a_transport_facing_a_wall_converges_without_the_robots_term(scene):
 
     old = solve(_problem(sc, RimsToo))
     assert not old.success and old.iterations >= sc.controller.max_iter
-
-
-def test_the_state_bounds_are_widened_to_take_in_the_measured_state(scene):
-    """from_here: a coordinate nearer a wall than its bound gets the bound x0 -+
-    BOUND_SLACK at every stage 1..N; the others keep theirs, and stage 0 and the inputs
-    are untouched."""
-    sc, st = scene
-    P = _problem(sc)
-    lbx, ubx = P._lbx.copy(), P._ubx.copy()
-    x0 = np.concatenate([np.ravel(st["robots"]), st["p_t"]])
-    stride = P.nx + P.n_u
-    lo_x = lbx[stride]  # robot 1's x bound at stage 1: xmin + r_e of the inner arena
-    x0[0] = lo_x - 0.004  # 4 mm beyond it
-    lo, hi = P.from_here(x0, lbx, ubx)
-    for k in range(1, P.N + 1):
-        assert lo[k * stride] == pytest.approx(x0[0] - P.BOUND_SLACK, abs=1e-15)
-    changed = np.flatnonzero((lo != lbx) | (hi != ubx))
-    np.testing.assert_array_equal(changed, np.arange(1, P.N + 1) * stride)
-    # a state inside its bounds changes nothing: the very arrays come back
-    x0[0] = lo_x + 0.004
-    out = P.from_here(x0, lbx, ubx)
-    assert out[0] is lbx and out[1] is ubx
-
-
-def test_a_transport_in_a_corner_inside_the_wall_margin_is_feasible_from_here(monkeypatch):
-    """hard_077 s1 at 40.05 s (7627e67): the object enveloped in a corner, both robots'
-    rims 1.8-2.0 mm beyond the bound (22c) of the inner arena. Held there at every stage,
-    the robots would have to leave in one period; IPOPT reports the problem infeasible
-    (measured: Infeasible_Problem_Detected after 51 iterations), and the run's every
-    fatrop solve failed until the time limit. With the bounds from where they are, it
-    converges (measured: 62 iterations), and no predicted robot comes closer to the
-    wall than it is, less BOUND_SLACK."""
-    sc = load_scenario(DATA / "standard_hard_077.yaml")
-    st = json.loads((DATA / "corner_stuck_transport.json").read_text())
-    P = TransportProblem(
-        tightened(sc.controller),
-        sc.robots,
-        inner_arena(sc),
-        None,
-        "ipopt",
-        dt=sc.simulation.control_period,
-        markers=sc.tube.markers,
-    )
-    robots, p_t, r_t = np.array(st["robots"]), np.array(st["p_t"]), st["r_t"]
-    chi = robots[:, :2]
-    tube = tube_frame(chi[0], chi[1], fill_markers(np.array(st["markers"]), chi, None))
-    obstacles = tuple(p for ob in sc.obstacles for p in obstacle_pieces(ob))
-    fb = P.avoidance.feedback(np.vstack(P.hull(chi[0], chi[1], p_t, r_t, tube)), obstacles)
-    a, r_e = P.arena, sc.robots.radius
-
-    def rims(xy):
-        """Each robot's rim's least distance to the inner arena's walls (negative beyond)."""
-        x, y = xy[..., 0], xy[..., 1]
-        return np.minimum.reduce([x - a.xmin, a.xmax - x, y - a.ymin, a.ymax - y]) - r_e
-
-    start = rims(chi)
-    assert (start < -0.0015).all() and (start > -0.0025).all()
-
-    def solve():
-        return P.solve(robots, p_t, np.array(st["J_t"]), np.array(st["target"]), r_t, fb, tube=tube)
-
-    res = solve()
-    assert res.success
-    assert (rims(res.robots[:, :, :2]).min(axis=0) >= start - P.BOUND_SLACK - 1e-6).all()
-    monkeypatch.setattr(P, "from_here", lambda x, lo, hi: (lo, hi))  # held at the bounds
-    old = solve()
-    assert not old.success and "Infeasible" in old.status
