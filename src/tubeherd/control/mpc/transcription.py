@@ -667,31 +667,6 @@ class ShootingProblem:
             values.update({k: float(v) for k, v in override.items()})
         return values
 
-    #: A state bound relaxed to the measured state keeps this much slack beyond it.
-    BOUND_SLACK = 1e-3
-
-    def from_here(
-        self, x_init: np.ndarray, lbx: np.ndarray, ubx: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """The state bounds of stages 1..N ((7c)-(7d), (22c), (22e)) widened to take in the
-        measured state ``x_init`` (and ``BOUND_SLACK`` beyond): a robot or the object
-        already closer to a wall than its bound may stay where it is and move away, but
-        not closer. Held at the bound instead, such a state must leave it within one
-        period, which it cannot: every solve failed, the robots stopped, and the tube's
-        pull drew them closer still (transports dead-locked 240-275 s with robots' rims
-        2-10 mm from a wall, hard_021/031/071/077 at 7627e67)."""
-        x0 = np.asarray(x_init, dtype=float)
-        lo, hi = x0 - self.BOUND_SLACK, x0 + self.BOUND_SLACK
-        stride = self.nx + self.n_u
-        idx = (np.arange(1, self.N + 1)[:, None] * stride + np.arange(self.nx)).ravel()
-        lo_k, hi_k = np.tile(lo, self.N), np.tile(hi, self.N)
-        if (lbx[idx] <= lo_k).all() and (ubx[idx] >= hi_k).all():
-            return lbx, ubx
-        lbx, ubx = lbx.copy(), ubx.copy()
-        lbx[idx] = np.minimum(lbx[idx], lo_k)
-        ubx[idx] = np.maximum(ubx[idx], hi_k)
-        return lbx, ubx
-
     def solve_packed(
         self,
         pvec: np.ndarray,
@@ -717,9 +692,8 @@ class ShootingProblem:
         plan, whatever its cost: a plan that costs more before the solver has turned it
         round an obstacle may converge below the standstill.
         """
-        lbx, ubx = self.from_here(
-            x_init, self._lbx if lbx is None else lbx, self._ubx if ubx is None else ubx
-        )
+        lbx = self._lbx if lbx is None else lbx
+        ubx = self._ubx if ubx is None else ubx
         w0 = self.guess(x_init, warm, shift, z0)
         out = self.backend.solve(pvec, w0, lbx, ubx, warm is not None)
         restarted, others = False, []
