@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 
 from tubeherd.control import EnvelopingController
-from tubeherd.control.shield import BACK_OFF, shield, way
+from tubeherd.control.shield import BACK_OFF, shield, unpin, way
 from tubeherd.core import Observation, Rect
+from tubeherd.model.kinematics import unicycle_step
 from tubeherd.plants.sim import World
 from tubeherd.scenario import parse_scenario
 
-from .test_fallbacks import Script, _result
+from .test_fallbacks import Script, _bad, _result
 
 R_E, DT, MARGIN, DECEL = 0.04, 0.15, 0.002, 2.0
 #: a square obstacle whose west side is the line x = 1
@@ -217,3 +218,71 @@ def test_the_controller_backs_a_robot_off_the_wall_of_its_observation(base):
     np.testing.assert_allclose(u, [-BACK_OFF, 0.0, 0.0, 0.0])
     assert c.stats.shielded == 1
     assert "shield: robot 1 backs off" in c.last.note
+
+
+#: the bound (22c) of the unpin tests: rims 15 mm inside the walls of a 1 m square
+WALL_MARGIN, V_MAX, W_MAX = 0.015, 0.15, 0.4
+SQUARE = Rect(0.0, 0.0, 1.0, 1.0)
+
+
+def _rims(pose: np.ndarray) -> np.ndarray:
+    x, y = pose[:2]
+    return np.array([x, 1.0 - x, y, 1.0 - y]) - R_E
+
+
+@pytest.mark.parametrize(
+    ("xy", "heading"),
+    [
+        ((0.5, R_E + 0.005), 0.0),  # along the bottom wall: it must turn first
+        ((0.5, R_E + 0.005), -math.pi / 2 + 0.2),  # nose to the wall: it backs off
+        ((0.5, R_E + 0.005), math.pi / 2),  # facing in: straight off
+        ((1.0 - R_E - 0.002, 0.5), 2.5),  # the east wall, facing north-west
+        ((R_E + 0.004, R_E + 0.008), 0.0),  # the south-west corner
+    ],
+)
+def test_unpin_takes_a_robot_back_inside_its_bound_without_closing_on_a_wall(xy, heading):
+    # Robot 1 beyond its bound, followed under (1) period by period: no wall it is
+    # within the margin of comes closer; it is back inside within the quarter turn at
+    # w_max (26.2 periods) and two more; there its command is zeros. Robot 2, far from
+    # the walls, is never moved.
+    pose = np.array([*xy, heading])
+    near = _rims(pose) < WALL_MARGIN
+    periods = 0
+    while periods < 40:
+        robots = np.array([pose, [0.5, 0.5, 0.0]])
+        u = unpin(robots, SQUARE, R_E, WALL_MARGIN, V_MAX, W_MAX, DT)
+        np.testing.assert_array_equal(u[2:], 0.0)
+        assert abs(u[0]) <= V_MAX / 2 and abs(u[1]) <= W_MAX
+        if _rims(pose).min() >= WALL_MARGIN:
+            np.testing.assert_array_equal(u, 0.0)
+            break
+        after = unicycle_step(pose, u[:2], DT)
+        assert np.all(_rims(after)[near] >= _rims(pose)[near] - 1e-12)
+        pose, periods = after, periods + 1
+    assert _rims(pose).min() >= WALL_MARGIN
+    assert periods <= math.ceil(math.pi / 2 / (W_MAX * DT)) + 2
+
+
+def test_unpin_leaves_robots_inside_their_bounds_standing():
+    robots = np.array([[0.5, R_E + WALL_MARGIN + 1e-6, 0.3], [0.5, 0.5, 0.0]])
+    np.testing.assert_array_equal(
+        unpin(robots, SQUARE, R_E, WALL_MARGIN, V_MAX, W_MAX, DT), np.zeros(4)
+    )
+
+
+def test_a_failed_solve_with_a_robot_beyond_its_bound_unpins_it(base):
+    # Both solves of the period fail; robot 1's rim is 5 mm from the observed arena's
+    # south wall (its bound 15 mm), heading along it: instead of the stop, it turns
+    # in, at w_max (e = pi/2, e / dt beyond it), not yet driving; robot 2 stands.
+    c = EnvelopingController(parse_scenario(base))
+    robots = np.array(c.scenario.robots.initial, dtype=float)  # (0.8, 0.2) and (0.6, 0.2)
+    robots[0, 2], robots[1, 1] = 0.0, 0.25
+    arena = Rect(0.0, robots[0, 1] - R_E - 0.005, 2.0, 2.0)
+    q = np.array([[0.75, 0.17], [0.70, 0.16], [0.65, 0.17]]) + [0.0, 0.1]
+    sq = np.array([[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]) + [0.7, 0.45]
+    obs = Observation(0.0, robots, q, (sq,), (), c.scenario.receptacle.rect, arena)
+    c.problem.solve = Script(_bad(), _bad())
+    u = np.asarray(c.step(obs))
+    w = c.scenario.robots.w_max
+    np.testing.assert_allclose(u, [0.0, w, 0.0, 0.0])
+    assert c.last.fallback == "unpin" and c.stats.unpins == 1 and c.stats.safe_stops == 1

@@ -647,6 +647,7 @@ def _summary(
             "plan_fallbacks": stats.plan_fallbacks,
             "safe_stops": stats.safe_stops,
             "stale_stops": stats.stale_stops,
+            "unpins": stats.unpins,
             "restarts": stats.restarts,
             "restarts_kept": stats.restarts_kept,
             "explorations": stats.explorations,

@@ -20,6 +20,13 @@ The walls are left to the MPC's bounds (7d) and (22c), which keep the robots'
 centres ``controller.wall_margin`` inside them at every step of the plan, but for the
 back-off: a robot within the margin of a wall that stands or closes in backs off it
 too (the tube's pull drags a stopped robot, and the bounds do not hold it).
+
+A robot the tube dragged beyond its bound (22c) makes the MPC's problem infeasible: at
+stage 1 it must be back inside, and a robot heading along the wall cannot get there
+in one period. Its solves fail, the robots stand, and the tube drags it further
+(four transports of the standard suite stood so for 240-275 s). Where the MPC gives
+no plan, :func:`unpin` takes each such robot back inside: it turns toward the
+inside, forward or back, and drives off the wall as it comes round.
 """
 
 from __future__ import annotations
@@ -32,13 +39,16 @@ import numpy as np
 from tubeherd.core import Rect
 from tubeherd.planning.grid import clearance, distance_to_convex
 
-__all__ = ["BACK_OFF", "SHARES", "shield", "way"]
+__all__ = ["BACK_OFF", "SHARES", "UNPIN_MARGIN", "shield", "unpin", "way"]
 
 #: The shares of a robot's commanded speed tried, largest first.
 SHARES = (1.0, 0.5, 0.25, 0.0)
 
 #: The speed at which a robot within the margin backs off the obstacle or wall, m/s.
 BACK_OFF = 0.02
+
+#: How far inside its bound (22c) :func:`unpin` takes a robot, m.
+UNPIN_MARGIN = 0.005
 
 #: Instants per control period at which a robot's predicted way is tested.
 SAMPLES = 6
@@ -133,3 +143,42 @@ def shield(
             out[2 * i] = share * v
             cut.append((i, share))
     return out, cut
+
+
+def unpin(
+    robots: np.ndarray,
+    arena: Rect,
+    radius: float,
+    margin: float,
+    v_max: float,
+    w_max: float,
+    dt: float,
+) -> np.ndarray:
+    """The command [v1, w1, v2, w2] that takes each robot at ``robots`` (2, 3) whose rim
+    is within ``margin`` of a wall of ``arena`` (beyond its bound (22c)) back to
+    ``margin + UNPIN_MARGIN``; zeros for the others.
+
+    The way off is the sum n of the inward normals of the walls it is within the margin
+    of. The robot turns toward n or -n, whichever is nearer its heading (it may back
+    off), at w = e / dt within ``w_max`` for the heading error e, and drives at
+    cos(e) times the speed that closes its deficit in one period (at most v_max / 2)
+    once its way leads away from every such wall by at least 30 degrees: it never
+    drives closer to one."""
+    u = np.zeros(4)
+    for i, (x, y, heading) in enumerate(np.asarray(robots, dtype=float)):
+        rims = np.array([x - arena.xmin, arena.xmax - x, y - arena.ymin, arena.ymax - y]) - radius
+        normals = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+        within = rims < margin
+        n = normals[within].sum(axis=0)
+        if not within.any() or not n.any():
+            continue
+        deficit = float(margin + UNPIN_MARGIN - rims[within].min())
+        e = float(np.angle(np.exp(1j * (np.arctan2(n[1], n[0]) - heading))))
+        sign = 1.0
+        if abs(e) > np.pi / 2:  # backing off is the nearer way
+            e, sign = float(np.angle(np.exp(1j * (e - np.pi)))), -1.0
+        u[2 * i + 1] = float(np.clip(e / dt, -w_max, w_max))
+        way_off = sign * np.array([np.cos(heading), np.sin(heading)])
+        if (normals[within] @ way_off).min() >= 0.5:
+            u[2 * i] = sign * np.cos(e) * min(0.5 * v_max, deficit / dt)
+    return u

@@ -18,7 +18,9 @@ A failed solve never stops a run. The fallback chain, each case counted in
 3. else re-solve without the lower-weight task terms (the paper's remark on
    infeasibility: F_d and F_theta are dropped, the safety terms F_t and F_o and the
    input term stay) ("retry");
-4. else command a safe stop, all zeros ("stop"). From the ``HOLD_AFTER``-th stop in a
+4. else command a safe stop, all zeros ("stop"), but for a robot the tube dragged
+   beyond its bound (22c), which :func:`~tubeherd.control.shield.unpin` takes back
+   inside ("unpin"; the problem is infeasible until it is). From the ``HOLD_AFTER``-th stop in a
    row on, the stop is held until the next solve of the cadence, N_s periods on, and
    twice as long with each further stop, up to 4 N_s: the failures that last are
    repeated at every period from where the robots stand (a transport wedged among
@@ -50,7 +52,7 @@ from typing import Any
 import numpy as np
 
 from tubeherd.control.mpc.transcription import MPCResult
-from tubeherd.control.shield import shield
+from tubeherd.control.shield import shield, unpin
 from tubeherd.core import Command, Observation, Rect
 from tubeherd.model.estimation import JacobianEstimator, make_estimator
 from tubeherd.model.geometry import minimum_enclosing_circle
@@ -93,7 +95,8 @@ class SolverStats:
     ``explorations`` the solves of a standstill followed by one from every pursuit
     guess (their calls' iterations in ``exploration_iterations``, apart from the
     periods' solves above), ``explorations_kept`` those where one of these won;
-    ``shielded`` the commands the shield changed (:mod:`tubeherd.control.shield`)."""
+    ``shielded`` the commands the shield changed (:mod:`tubeherd.control.shield`);
+    ``unpins`` the periods without a plan that took a robot back inside its bound."""
 
     n_solves: int = 0
     failures: int = 0
@@ -108,6 +111,7 @@ class SolverStats:
     explorations: int = 0
     explorations_kept: int = 0
     shielded: int = 0
+    unpins: int = 0
     solve_times: list[float] = field(default_factory=list)
     iterations: list[int] = field(default_factory=list)
     statuses: list[str] = field(default_factory=list)
@@ -142,7 +146,8 @@ class StepRecord:
         solved: whether an MPC solve ran this period.
         result: that solve's result (the accepted one, after any retry), or None.
         attempts: every solver call of the period, accepted or not.
-        fallback: "", "suboptimal", "plan", "retry", "stop" or "stale" (stopped: the
+        fallback: "", "suboptimal", "plan", "retry", "stop", "unpin" (no plan, and a
+            robot beyond its bound (22c) taken back inside) or "stale" (stopped: the
             robots' poses were older than ``controller.stale_limit``).
         p_t, r_t: object centre and radius (minimum enclosing circle).
         distance: ||p_v - p_t|| (enveloping) or ||p_t - T_z|| (transport).
@@ -563,15 +568,38 @@ class MPCController:
     def _retry_weights(self) -> dict[str, float]:
         raise NotImplementedError
 
-    def _next_input(self, res: MPCResult | None, fallback: str) -> np.ndarray:
+    def _next_input(self, res: MPCResult | None, fallback: str) -> tuple[np.ndarray, str]:
+        """The input of this period (the labels' order) and its fallback: the plan's
+        next, or without one a stop, "unpin" where a robot is beyond its bound (22c)
+        (:func:`~tubeherd.control.shield.unpin`)."""
         if res is not None:
             self._plan, self._plan_index = res, 0
         if fallback == "stop" or self._plan is None:
             self._plan = None
-            return np.zeros(4)
+            u = self._unpin()
+            if u.any():
+                self.stats.unpins += 1
+                return u, "unpin"
+            return u, fallback
         u = self._plan.inputs[self._plan_index]
         self._plan_index += 1
-        return np.array(u, dtype=float)  # pragma: no mutate (the plan's inputs are floats)
+        return np.array(u, dtype=float), fallback  # pragma: no mutate (floats)
+
+    def _unpin(self) -> np.ndarray:
+        """Zeros, but for a robot whose rim is within ``controller.wall_margin`` of a
+        wall: the way back inside its bound (22c)."""
+        if self.seen is None or self.seen.arena is None:
+            return np.zeros(4)
+        r = self.scenario.robots
+        return unpin(
+            self.seen.robots,
+            self.seen.arena,
+            r.radius,
+            self.scenario.controller.wall_margin,
+            r.v_max,
+            r.w_max,
+            self.scenario.simulation.control_period,
+        )
 
     def _record(
         self, solved: bool, res: MPCResult | None, fallback: str, predicted: str, **fields: Any
@@ -579,7 +607,8 @@ class MPCController:
         """The command of this period, kept with the period's :class:`StepRecord` in
         ``last``; ``predicted`` names the plan's quantity predicted for the next
         observation ("markers" or "p_t")."""
-        u = self.labels.inputs(self._shield(self._next_input(res, fallback), fields))
+        u, fallback = self._next_input(res, fallback)
+        u = self.labels.inputs(self._shield(u, fields))
         self.history.add(self._now, u)
         ahead = self._plan_ahead(predicted)
         self.last = StepRecord(
