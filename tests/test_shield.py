@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from tubeherd.control import EnvelopingController
-from tubeherd.control.shield import BACK_OFF, shield, unpin, way
+from tubeherd.control.shield import BACK_OFF, UNPIN_MARGIN, shield, unpin, way
 from tubeherd.core import Observation, Rect
 from tubeherd.model.kinematics import unicycle_step
 from tubeherd.plants.sim import World
@@ -235,18 +235,21 @@ def _rims(pose: np.ndarray) -> np.ndarray:
     [
         ((0.5, R_E + 0.005), 0.0),  # along the bottom wall: it must turn first
         ((0.5, R_E + 0.005), -math.pi / 2 + 0.2),  # nose to the wall: it backs off
-        ((0.5, R_E + 0.005), math.pi / 2),  # facing in: straight off
+        ((0.5, R_E + 0.005), math.pi / 2 + 2 * math.pi),  # facing in (a heading past 2 pi)
         ((1.0 - R_E - 0.002, 0.5), 2.5),  # the east wall, facing north-west
+        ((1.0 - R_E - 0.002, 0.5), -2.5),  # the east wall, facing south-west
         ((R_E + 0.004, R_E + 0.008), 0.0),  # the south-west corner
+        ((R_E + 0.004, R_E + 0.008), -math.pi / 6),  # the corner, facing the south wall
+        ((0.0542, 0.0554), -0.70),  # rims 14.2 and 15.4 mm: off one wall toward the other
     ],
 )
 def test_unpin_takes_a_robot_back_inside_its_bound_without_closing_on_a_wall(xy, heading):
     # Robot 1 beyond its bound, followed under (1) period by period: no wall it is
-    # within the margin of comes closer; it is back inside within the quarter turn at
-    # w_max (26.2 periods) and two more; there its command is zeros. Robot 2, far from
-    # the walls, is never moved.
+    # within the margin of comes closer, and no other comes within it; it is back
+    # inside within the quarter turn at w_max (26.2 periods) and two more, no farther
+    # than UNPIN_MARGIN beyond; there its command is zeros. Robot 2, far from the
+    # walls, is never moved.
     pose = np.array([*xy, heading])
-    near = _rims(pose) < WALL_MARGIN
     periods = 0
     while periods < 40:
         robots = np.array([pose, [0.5, 0.5, 0.0]])
@@ -257,9 +260,12 @@ def test_unpin_takes_a_robot_back_inside_its_bound_without_closing_on_a_wall(xy,
             np.testing.assert_array_equal(u, 0.0)
             break
         after = unicycle_step(pose, u[:2], DT)
-        assert np.all(_rims(after)[near] >= _rims(pose)[near] - 1e-12)
+        before, now = _rims(pose), _rims(after)
+        within = before < WALL_MARGIN
+        assert np.all(now[within] >= before[within] - 1e-12)
+        assert np.all(now[~within] >= WALL_MARGIN)
         pose, periods = after, periods + 1
-    assert _rims(pose).min() >= WALL_MARGIN
+    assert WALL_MARGIN <= _rims(pose).min() <= WALL_MARGIN + UNPIN_MARGIN + 1e-9
     assert periods <= math.ceil(math.pi / 2 / (W_MAX * DT)) + 2
 
 
@@ -270,19 +276,50 @@ def test_unpin_leaves_robots_inside_their_bounds_standing():
     )
 
 
-def test_a_failed_solve_with_a_robot_beyond_its_bound_unpins_it(base):
-    # Both solves of the period fail; robot 1's rim is 5 mm from the observed arena's
-    # south wall (its bound 15 mm), heading along it: instead of the stop, it turns
-    # in, at w_max (e = pi/2, e / dt beyond it), not yet driving; robot 2 stands.
-    c = EnvelopingController(parse_scenario(base))
+def _beyond(c, rim: float, heading: float) -> Observation:
+    """Robot 1 (the robots' own name) with its rim ``rim`` from the observed arena's
+    south wall; robot 2 5 cm farther in; both heading ``heading``."""
     robots = np.array(c.scenario.robots.initial, dtype=float)  # (0.8, 0.2) and (0.6, 0.2)
-    robots[0, 2], robots[1, 1] = 0.0, 0.25
-    arena = Rect(0.0, robots[0, 1] - R_E - 0.005, 2.0, 2.0)
-    q = np.array([[0.75, 0.17], [0.70, 0.16], [0.65, 0.17]]) + [0.0, 0.1]
+    robots[:, 2], robots[1, 1] = heading, 0.25
+    arena = Rect(0.0, robots[0, 1] - R_E - rim, 2.0, 2.0)
+    q = np.array([[0.75, 0.27], [0.70, 0.26], [0.65, 0.27]])
     sq = np.array([[-0.03, -0.03], [0.03, -0.03], [0.03, 0.03], [-0.03, 0.03]]) + [0.7, 0.45]
-    obs = Observation(0.0, robots, q, (sq,), (), c.scenario.receptacle.rect, arena)
+    return Observation(0.0, robots, q, (sq,), (), c.scenario.receptacle.rect, arena)
+
+
+@pytest.mark.parametrize("swapped", [False, True])
+def test_a_failed_solve_with_a_robot_beyond_its_bound_unpins_it(base, swapped):
+    # Both solves of the period fail; robot 1's rim is 5 mm from the south wall (its
+    # bound 15 mm), heading along it: instead of the stop it turns in, at w_max
+    # (e = pi/2, e / dt beyond it), not yet driving; robot 2 stands. The robots may be
+    # swapped in the labels' view: the command and the note name them as they are.
+    c = EnvelopingController(parse_scenario(base))
+    c.labels.swapped = swapped
     c.problem.solve = Script(_bad(), _bad())
-    u = np.asarray(c.step(obs))
-    w = c.scenario.robots.w_max
-    np.testing.assert_allclose(u, [0.0, w, 0.0, 0.0])
-    assert c.last.fallback == "unpin" and c.stats.unpins == 1 and c.stats.safe_stops == 1
+    u = np.asarray(c.step(_beyond(c, 0.005, 0.0)))
+    np.testing.assert_allclose(u, [0.0, c.scenario.robots.w_max, 0.0, 0.0])
+    assert c.last.fallback == "stop" and c.stats.safe_stops == 1 and c.stats.unpins == 1
+    assert "unpin: robot 1 back inside the bound (22c)" in c.last.note
+
+
+def test_a_held_stop_ends_once_the_unpinned_robot_is_back_inside(base):
+    # Every solve fails. Periods 0-9 solve (a call and its retry each) with the
+    # robots far from the walls; the 10th stop is held N_s periods. In period 10 the
+    # tube has dragged robot 1 to 5 mm from the wall, facing in: it drives off at
+    # v_max / 2 (11.25 mm in the period); in period 11 it is inside (16.25 mm) and
+    # stands, and the hold ends: period 12 solves, where the hold would have lasted
+    # until period 13.
+    c = EnvelopingController(parse_scenario(base))
+    script = Script(*[_bad() for _ in range(30)])
+    c.problem.solve = script
+    v_max, solving, commands = c.scenario.robots.v_max, [], []
+    for k in range(13):
+        rim = {10: 0.005, 11: 0.005 + 0.5 * v_max * DT}.get(k, 0.1)
+        calls = len(script.calls)
+        commands.append(np.asarray(c.step(_beyond(c, rim, math.pi / 2))))
+        if len(script.calls) > calls:
+            solving.append(k)
+    assert solving == [*range(10), 12]
+    np.testing.assert_allclose(commands[10], [0.5 * v_max, 0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(commands[11], np.zeros(4))
+    assert c.stats.unpins == 1

@@ -158,27 +158,30 @@ def unpin(
     is within ``margin`` of a wall of ``arena`` (beyond its bound (22c)) back to
     ``margin + UNPIN_MARGIN``; zeros for the others.
 
-    The way off is the sum n of the inward normals of the walls it is within the margin
-    of. The robot turns toward n or -n, whichever is nearer its heading (it may back
-    off), at w = e / dt within ``w_max`` for the heading error e, and drives at
-    cos(e) times the speed that closes its deficit in one period (at most v_max / 2)
-    once its way leads away from every such wall by at least 30 degrees: it never
-    drives closer to one."""
+    The way off is the sum n of the inward normals of the walls near it: those within
+    the margin, and those a period's drive (v_max / 2) could bring it within the
+    margin of (in a corner, driving off one wall must not drive onto the other). The
+    robot turns toward n or -n, whichever is nearer its heading (it may back off), at
+    w = e / dt within ``w_max`` for the heading error e, and drives at cos(e) times
+    the speed that closes its deficit in one period (at most v_max / 2) once its way
+    leads away from every near wall by at least 30 degrees: it never drives closer to
+    one."""
     u = np.zeros(4)
+    normals = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    reach = margin + UNPIN_MARGIN + 0.5 * v_max * dt
     for i, (x, y, heading) in enumerate(np.asarray(robots, dtype=float)):
         rims = np.array([x - arena.xmin, arena.xmax - x, y - arena.ymin, arena.ymax - y]) - radius
-        normals = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
-        within = rims < margin
-        n = normals[within].sum(axis=0)
-        if not within.any() or not n.any():
+        near = rims < reach
+        n = normals[near].sum(axis=0)
+        if not (rims < margin).any() or not n.any():
             continue
-        deficit = float(margin + UNPIN_MARGIN - rims[within].min())
+        deficit = float(margin + UNPIN_MARGIN - rims.min())
         e = float(np.angle(np.exp(1j * (np.arctan2(n[1], n[0]) - heading))))
         sign = 1.0
         if abs(e) > np.pi / 2:  # backing off is the nearer way
             e, sign = float(np.angle(np.exp(1j * (e - np.pi)))), -1.0
         u[2 * i + 1] = float(np.clip(e / dt, -w_max, w_max))
         way_off = sign * np.array([np.cos(heading), np.sin(heading)])
-        if (normals[within] @ way_off).min() >= 0.5:
+        if (normals[near] @ way_off).min() >= 0.5:
             u[2 * i] = sign * np.cos(e) * min(0.5 * v_max, deficit / dt)
     return u

@@ -61,7 +61,7 @@ def classify(
         t_end = steps[-1]["t"]
         tail = [s for s in steps if s["t"] >= t_end - window and s.get("stage") == stage]
         if tail and tail[0]["t"] <= t_end - 0.9 * window:
-            stops = sum(s.get("solver", {}).get("fallback") in ("stop", "unpin") for s in tail)
+            stops = sum(s.get("solver", {}).get("fallback") == "stop" for s in tail)
             if stops > 0.5 * len(tail):
                 return f"solver_stop:{stage}"
             dist = [s["distance"] for s in tail if s.get("distance") is not None]

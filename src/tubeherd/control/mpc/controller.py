@@ -18,15 +18,18 @@ A failed solve never stops a run. The fallback chain, each case counted in
 3. else re-solve without the lower-weight task terms (the paper's remark on
    infeasibility: F_d and F_theta are dropped, the safety terms F_t and F_o and the
    input term stay) ("retry");
-4. else command a safe stop, all zeros ("stop"), but for a robot the tube dragged
-   beyond its bound (22c), which :func:`~tubeherd.control.shield.unpin` takes back
-   inside ("unpin"; the problem is infeasible until it is). From the ``HOLD_AFTER``-th stop in a
+4. else command a safe stop, all zeros ("stop"). From the ``HOLD_AFTER``-th stop in a
    row on, the stop is held until the next solve of the cadence, N_s periods on, and
    twice as long with each further stop, up to 4 N_s: the failures that last are
    repeated at every period from where the robots stand (a transport wedged among
    obstacles failed twice in each of 1,294 periods), while every run of stops that
    ended in the standard suite was at most 9 periods long, and holding from the
    first stop slowed three of their recoveries by 12-77 s.
+
+Without a plan (a stop, held or not), a robot the tube dragged beyond its bound (22c)
+is not left standing: :func:`~tubeherd.control.shield.unpin` takes it back inside
+(the period's note says so, ``unpins`` counts the periods), since its problem is
+infeasible until it is; once it is inside, a held stop ends and the next period solves.
 
 Every command then goes through the shield (:mod:`tubeherd.control.shield`).
 
@@ -146,8 +149,7 @@ class StepRecord:
         solved: whether an MPC solve ran this period.
         result: that solve's result (the accepted one, after any retry), or None.
         attempts: every solver call of the period, accepted or not.
-        fallback: "", "suboptimal", "plan", "retry", "stop", "unpin" (no plan, and a
-            robot beyond its bound (22c) taken back inside) or "stale" (stopped: the
+        fallback: "", "suboptimal", "plan", "retry", "stop" or "stale" (stopped: the
             robots' poses were older than ``controller.stale_limit``).
         p_t, r_t: object centre and radius (minimum enclosing circle).
         distance: ||p_v - p_t|| (enveloping) or ||p_t - T_z|| (transport).
@@ -361,6 +363,7 @@ class MPCController:
         self._attempts: list[SolveRecord] = []
         self._hold = 0  # periods the robots stay stopped after a safe stop
         self._stops = 0  # safe stops in a row
+        self._unpinning = False  # the last period took a robot back inside its bound
         self.labels = Labels()
         self.history = CommandHistory()
         self._now = 0.0
@@ -380,6 +383,7 @@ class MPCController:
         self.estimator.reset()
         self._plan, self._plan_index, self._prev, self._prev_points = None, 0, None, None
         self._hold = self._stops = 0
+        self._unpinning = False
         self.last = None
         self._trail, self._explored_at = [], -np.inf
 
@@ -569,37 +573,44 @@ class MPCController:
         raise NotImplementedError
 
     def _next_input(self, res: MPCResult | None, fallback: str) -> tuple[np.ndarray, str]:
-        """The input of this period (the labels' order) and its fallback: the plan's
-        next, or without one a stop, "unpin" where a robot is beyond its bound (22c)
-        (:func:`~tubeherd.control.shield.unpin`)."""
+        """The input of this period (the labels' order) and a note: the plan's next, or
+        without one a stop, but for a robot beyond its bound (22c) (:meth:`_unpin`)."""
         if res is not None:
             self._plan, self._plan_index = res, 0
         if fallback == "stop" or self._plan is None:
             self._plan = None
-            u = self._unpin()
-            if u.any():
-                self.stats.unpins += 1
-                return u, "unpin"
-            return u, fallback
+            return self._unpin()
         u = self._plan.inputs[self._plan_index]
         self._plan_index += 1
-        return np.array(u, dtype=float), fallback  # pragma: no mutate (floats)
+        return np.array(u, dtype=float), ""  # pragma: no mutate (floats)
 
-    def _unpin(self) -> np.ndarray:
+    def _unpin(self) -> tuple[np.ndarray, str]:
         """Zeros, but for a robot whose rim is within ``controller.wall_margin`` of a
-        wall: the way back inside its bound (22c)."""
-        if self.seen is None or self.seen.arena is None:
-            return np.zeros(4)
-        r = self.scenario.robots
-        return unpin(
-            self.seen.robots,
-            self.seen.arena,
-            r.radius,
-            self.scenario.controller.wall_margin,
-            r.v_max,
-            r.w_max,
-            self.scenario.simulation.control_period,
-        )
+        wall: the way back inside its bound (22c), and a note naming it. The period
+        after the last such way, a held stop ends: the problem is feasible again."""
+        u = np.zeros(4)
+        if self.seen is not None and self.seen.arena is not None:
+            r = self.scenario.robots
+            u = unpin(
+                self.seen.robots,
+                self.seen.arena,
+                r.radius,
+                self.scenario.controller.wall_margin,
+                r.v_max,
+                r.w_max,
+                self.scenario.simulation.control_period,
+            )
+        moving = [i for i in (0, 1) if u[2 * i : 2 * i + 2].any()]
+        if not moving:
+            if self._unpinning:
+                self._hold = 0
+            self._unpinning = False
+            return u, ""
+        self._unpinning = True
+        self.stats.unpins += 1
+        robot = [2, 1] if self.labels.swapped else [1, 2]  # the robots' own names
+        said = ", ".join(f"robot {robot[i]}" for i in moving)
+        return u, f"unpin: {said} back inside the bound (22c)"
 
     def _record(
         self, solved: bool, res: MPCResult | None, fallback: str, predicted: str, **fields: Any
@@ -607,7 +618,9 @@ class MPCController:
         """The command of this period, kept with the period's :class:`StepRecord` in
         ``last``; ``predicted`` names the plan's quantity predicted for the next
         observation ("markers" or "p_t")."""
-        u, fallback = self._next_input(res, fallback)
+        u, said = self._next_input(res, fallback)
+        if said:
+            fields["note"] = "; ".join(x for x in (fields.get("note", ""), said) if x)
         u = self.labels.inputs(self._shield(u, fields))
         self.history.add(self._now, u)
         ahead = self._plan_ahead(predicted)
@@ -642,8 +655,8 @@ class MPCController:
 
     def _due(self) -> bool:
         """Whether this period solves: no plan, or its N_s inputs used up; not while a
-        safe stop is held (the robots stand meanwhile: solving again every period,
-        from where they stand, repeats the failure)."""
+        safe stop is held (the robots stand meanwhile, but for an unpin: solving
+        again every period, from where they stand, repeats the failure)."""
         if self._hold > 0:
             self._hold -= 1
             return False
