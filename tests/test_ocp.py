@@ -16,7 +16,9 @@ from tubeherd.scenario import ControllerSettings, Robots
 M_MARKERS = 3
 TOL = 1e-6
 ARENA = Rect(0.0, 0.0, 1.4, 0.8)
-CTRL = ControllerSettings(max_cpu_time=60.0)  # iterations, not the machine, bound the solves here
+# Iterations, not the machine, bound the solves here; solved to 1e-6, not the default
+# 1e-4, since the solvers are compared within 1e-3 of each other's inputs.
+CTRL = ControllerSettings(max_cpu_time=60.0, tolerance=1e-6)
 ROBOTS = Robots(initial=((0.5, 0.25, np.pi / 2), (0.3, 0.25, np.pi / 2)))
 
 

@@ -329,6 +329,8 @@ def build_problem(p: RecordedProblem, **kwargs: Any) -> EnvelopingProblem | Tran
     controller = dict(s["controller"])
     # Settings added after a problem was recorded are what the problem was made without.
     controller["transport"] = {"bight": False, **controller.get("transport", {})}
+    # The tolerance is the solver's, not the problem's: replayed at today's default.
+    controller["tolerance"] = ControllerSettings.model_fields["tolerance"].default
     ctrl = ControllerSettings.model_validate(controller)
     robots = Robots.model_validate(s["robots"])
     arena = Rect(*s["arena"])

@@ -89,7 +89,7 @@ class OptiProblem:
     its solver), kept apart.
     """
 
-    def __init__(self, ref, kind: str, tol: float = 1e-6) -> None:  # noqa: ANN001
+    def __init__(self, ref, kind: str) -> None:  # noqa: ANN001
         from tubeherd.avoidance.maxmargin import d_hyperplane, r_h
 
         t0 = time.perf_counter()
@@ -181,7 +181,7 @@ class OptiProblem:
         opti.solver(
             "ipopt",
             {"print_time": False, "error_on_fail": False},
-            {"print_level": 0, "sb": "yes", "tol": tol, "max_iter": ctrl.max_iter},
+            {"print_level": 0, "sb": "yes", "tol": ctrl.tolerance, "max_iter": ctrl.max_iter},
         )
         self.construction_time = time.perf_counter() - t0
 

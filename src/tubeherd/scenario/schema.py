@@ -644,9 +644,10 @@ class ControllerSettings(_Model):
         0.015, description="robots, markers and object kept this far inside the walls, m"
     )
     tolerance: PositiveFloat = Field(
-        1e-6,
-        description="convergence tolerance of fatrop and IPOPT, 1 (at 1e-8 fatrop often fails "
-        "to terminate where an optimum lies on the C1 kink of (15) or (20))",
+        1e-4,
+        description="convergence tolerance of fatrop and IPOPT, 1 (at 1e-6 the 120 recorded "
+        "problems' costs differ by a median 4e-5 relative, and 8 of them stop at the "
+        "iteration limit against 1 at 1e-4)",
     )
     sqp_tolerance: PositiveFloat = Field(
         1e-4,
