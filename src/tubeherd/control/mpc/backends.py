@@ -165,7 +165,7 @@ class Fatrop(_NLPBackend):
         c = self.controller
         # fatrop has no time limit option (CasADi 3.8.2): only iterations bound it.
         # No second-order correction: on the recorded enveloping problems its steps raised
-        # the cost 10-50x from the warm start (a solve of 101 iterations takes 55 without).
+        # the cost up to 50x over the warm start (a solve of 101 iterations takes 55 without).
         inner = {"print_level": 0, "max_iter": c.max_iter, "tol": c.tolerance, "max_soc": 0}
         inner.update(self.solver_options)
         return {
